@@ -53,6 +53,9 @@ def make_synthetic_dataset(root: str | Path, repo_id: str = "local/synthetic", n
 
     Episodes alternate correct/failed, correct first, so that episode 0 is a correct demonstration.
     """
+    if image_size < 32:
+        # LeRobot's default AV1 encoder (SVT-AV1) crashes the process on smaller frames.
+        raise ValueError(f"image_size must be >= 32 for video encoding, got {image_size}")
     rng = np.random.default_rng(seed)
     labels = _interleaved_labels(n_correct, n_failed)
     episodes = (synthetic_episode(success, length, image_size, rng) for success in labels)

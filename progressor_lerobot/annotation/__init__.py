@@ -1,0 +1,1 @@
+"""Reward annotation of LeRobot datasets: one module per annotator."""

@@ -1,0 +1,1 @@
+"""Reward models: Progressor, and the R3M and VIP baselines."""

@@ -1,0 +1,1 @@
+"""Simulated stand-ins (Meta-World) for the paper's four UR5 tasks."""

@@ -1,0 +1,1 @@
+"""Training of the reward models: corpora, triplet sampling, augmentations, objectives."""

@@ -1,0 +1,1 @@
+"""Reward plots (Rerun recordings, matplotlib summaries)."""

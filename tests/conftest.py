@@ -1,0 +1,6 @@
+import os
+
+# Headless MuJoCo and no hub access, whatever the caller's environment says.
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TOKENIZERS_PARALLELISM", "false")
