@@ -51,16 +51,20 @@ DEFAULT_CAMERA_MAP = "top=fixed,wrist=wrist"
 # once per frame when it is larger than h5py's 1 MiB default chunk cache.
 _CHUNK_CACHE_BYTES = 64 * 2**20
 _MAX_LISTED = 20
+# LeRobot's default AV1 encoder (SVT-AV1) kills the process with SIGFPE on frames narrower than
+# this (measured with LeRobot 0.6.1: widths 8-24 crash at any height, 25 and up work).
+MIN_IMAGE_WIDTH = 25
 
 
 class EpisodeImportError(ValueError):
     """The recordings, the labels file or the camera map cannot be imported as they are."""
 
-    def __init__(self, problems: Sequence[str]):
+    def __init__(self, problems: Sequence[str], source: str | Path | None = None):
         self.problems = list(problems)
         shown = self.problems[:_MAX_LISTED]
         more = len(self.problems) - len(shown)
-        lines = [f"cannot import: {len(self.problems)} problem(s), nothing was written"]
+        what = f" {source}" if source is not None else ""
+        lines = [f"cannot import{what}: {len(self.problems)} problem(s), nothing was written"]
         lines += [f"  - {p}" for p in shown]
         if more:
             lines.append(f"  ... and {more} more")
@@ -112,6 +116,12 @@ def find_episode_files(src: str | Path) -> list[Path]:
         raise EpisodeImportError(
             [f"no episode files ({', '.join('*' + s for s in HDF5_SUFFIXES)}) in {src}; it holds: {found or '(nothing)'}"]
         )
+    stems: dict[str, list[str]] = {}
+    for p in files:
+        stems.setdefault(p.stem, []).append(p.name)
+    clashes = [names for names in stems.values() if len(names) > 1]
+    if clashes:
+        raise EpisodeImportError([f"{src}: several files share one episode name (stem): {sorted(c)}" for c in clashes])
     return sorted(files, key=lambda p: natural_key(p.stem))
 
 
@@ -189,7 +199,7 @@ def inspect_episode(path: Path, camera_map: dict[str, str]) -> tuple[EpisodeFile
             return None, problems
 
         qpos, action = f[QPOS_PATH], f[ACTION_PATH]
-        for label, ds in (("qpos", qpos), ("action", action)):
+        for ds in (qpos, action):
             if ds.ndim != 2 or not np.issubdtype(ds.dtype, np.number):
                 problems.append(f"{name}: {ds.name} should be numeric (T, D), found shape {ds.shape} dtype {ds.dtype}")
         lengths = {QPOS_PATH: qpos.shape[0] if qpos.ndim else 0, ACTION_PATH: action.shape[0] if action.ndim else 0}
@@ -203,6 +213,11 @@ def inspect_episode(path: Path, camera_map: dict[str, str]) -> tuple[EpisodeFile
                     " (JPEG-compressed image datasets are not supported; decode them first)"
                 )
                 continue
+            if ds.shape[2] < MIN_IMAGE_WIDTH:
+                problems.append(
+                    f"{name}: {IMAGES_GROUP}/{cam} frames are {ds.shape[2]} pixels wide; the video encoder needs "
+                    f"at least {MIN_IMAGE_WIDTH}"
+                )
             lengths[ds.name] = ds.shape[0]
             shapes[target] = (int(ds.shape[1]), int(ds.shape[2]))
         if problems:
@@ -231,14 +246,20 @@ def read_labels(labels_path: str | Path, episodes: Sequence[EpisodeFile]) -> tup
     names = {e.path.name: i for i, e in enumerate(episodes)}
     labels: dict[int, bool] = {}
     where: dict[int, int] = {}
+    # Episodes named by a bad row are not also reported as unlabelled.
+    mentioned: set[int] = set()
     problems: list[str] = []
     unknown: list[str] = []
-    with labels_path.open(newline="") as fh:
+    first_row = True
+    # utf-8-sig: spreadsheet programs often start a CSV with a byte-order mark.
+    with labels_path.open(newline="", encoding="utf-8-sig") as fh:
         for lineno, row in enumerate(csv.reader(fh), start=1):
             cells = [c.strip() for c in row]
             if not cells or not any(cells) or cells[0].startswith("#"):
                 continue
-            if lineno == 1 and [c.lower() for c in cells] == ["episode", "label"]:
+            is_header = first_row and [c.lower() for c in cells] == ["episode", "label"]
+            first_row = False
+            if is_header:
                 continue
             if len(cells) != 2:
                 problems.append(f"{labels_path.name} line {lineno}: expected 2 columns 'episode,label', found {row}")
@@ -253,6 +274,7 @@ def read_labels(labels_path: str | Path, episodes: Sequence[EpisodeFile]) -> tup
             else:
                 unknown.append(f"{episode!r} (line {lineno})")
                 continue
+            mentioned.add(index)
             if label in CORRECT_LABELS:
                 value = True
             elif label in FAILED_LABELS:
@@ -277,7 +299,7 @@ def read_labels(labels_path: str | Path, episodes: Sequence[EpisodeFile]) -> tup
             f"{labels_path.name} names unknown episode(s) {unknown}; expected a file stem {shown} "
             f"or an index 0..{len(episodes) - 1}"
         )
-    unlabelled = [f"{e.stem} (index {i})" for i, e in enumerate(episodes) if i not in labels]
+    unlabelled = [f"{e.stem} (index {i})" for i, e in enumerate(episodes) if i not in mentioned]
     if unlabelled:
         problems.append(f"{labels_path.name} has no label for episode(s) {unlabelled[:_MAX_LISTED]}")
     if problems:
@@ -297,7 +319,7 @@ def plan_import(src: str | Path, labels_path: str | Path, camera_map: str | dict
         if ep is not None:
             episodes.append(ep)
     if problems:
-        raise EpisodeImportError(problems)
+        raise EpisodeImportError(problems, src)
 
     # Every episode must agree on what the LeRobot features say (one shape per feature).
     first = episodes[0]
@@ -319,7 +341,7 @@ def plan_import(src: str | Path, labels_path: str | Path, camera_map: str | dict
     labels, label_problems = read_labels(labels_path, episodes)
     problems += label_problems
     if problems:
-        raise EpisodeImportError(problems)
+        raise EpisodeImportError(problems, src)
 
     cameras = [c for c in DEFAULT_CAMERAS if c in mapping.values()]
     features = demo_features(first.image_shapes[cameras[0]], first.state_dim, first.action_dim, cameras=cameras)

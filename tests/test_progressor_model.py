@@ -229,8 +229,8 @@ def test_preprocess_frames_resizes_short_side_and_center_crops():
     torch.testing.assert_close(chw, out)
     as_float = preprocess_frames(hwc.astype(np.float32) / 255.0, 32)
     torch.testing.assert_close(as_float, out, atol=1e-5, rtol=0)
-    same = preprocess_frames(hwc[:, :, 24:56], 32)  # already square at size: identity up to /255
-    torch.testing.assert_close(same, torch.from_numpy(hwc[:, :, 24:56]).permute(0, 3, 1, 2).float() / 255)
+    same = preprocess_frames(hwc[:, 8:40, 24:56], 32)  # already square at size: identity up to /255
+    torch.testing.assert_close(same, torch.from_numpy(hwc[:, 8:40, 24:56]).permute(0, 3, 1, 2).float() / 255)
     assert preprocess_frames(hwc[0], 32).shape == (1, 3, 32, 32)
     with pytest.raises(ValueError, match="expected frames"):
         preprocess_frames(np.zeros((2, 48, 48, 4), np.uint8), 32)

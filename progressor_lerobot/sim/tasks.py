@@ -55,8 +55,9 @@ TASKS: dict[str, SimTask] = {
             description="open the drawer",
             failure=FailureSpec(
                 description="approaches the drawer but misses the handle by a few cm",
-                # In front of (towards the robot) or beside the handle: the pull then catches nothing.
-                target_offset_dirs=((0.0, -1.0, 0.0), (1.0, -1.0, 0.0), (-1.0, -1.0, 0.0)),
+                # Short of the handle (towards the robot): the hand drops in front of it and the
+                # pull catches nothing. Sideways misses were tried and often hook the handle anyway.
+                target_offset_dirs=((0.0, -1.0, 0.0),),
                 offset_range=(0.04, 0.06),
             ),
         ),
@@ -67,7 +68,8 @@ TASKS: dict[str, SimTask] = {
             description="close the drawer",
             failure=FailureSpec(
                 description="misses the drawer by a few cm, failing to close it",
-                # Beside the drawer front: the push goes past it.
+                # Measured from the handle's centre, so 14-17 cm puts the hand a few cm beside the
+                # drawer front: the push goes past it.
                 target_offset_dirs=((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)),
                 offset_range=(0.14, 0.17),
             ),
@@ -89,8 +91,10 @@ TASKS: dict[str, SimTask] = {
             description="pick up the cup and place it in the box",
             failure=FailureSpec(
                 description="lowers to pick up the object but misses it by a few cm and stays there",
-                target_offset_dirs=((0.0, 1.0, 0.0), (0.0, -1.0, 0.0)),
-                offset_range=(0.04, 0.06),
+                # Along the fingers' closing axis: the fingers close beside the object (offsets
+                # along y nudged it more often).
+                target_offset_dirs=((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0)),
+                offset_range=(0.05, 0.07),
                 halt_after_grasp=True,
             ),
         ),

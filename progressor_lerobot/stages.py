@@ -1,0 +1,118 @@
+"""Cached, resumable pipeline stages that run the project's documented commands.
+
+A stage is one command line (the same one a user would type) plus the outputs it promises. A stage
+whose outputs exist and whose ``.done`` marker records the same command is skipped, so a long run
+interrupted anywhere resumes where it stopped, and a changed setting reruns only what it affects.
+Every stage logs to ``<run>/logs/<name>.log`` and records its wall-clock seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Stage:
+    name: str
+    argv: list[str]
+    outputs: list[Path] = field(default_factory=list)
+    group: str = ""  # the benchmark's stage kind (data, pretrain, annotate, train, eval, ...)
+
+    @property
+    def command(self) -> str:
+        return shlex.join(str(a) for a in self.argv)
+
+
+@dataclass
+class StageResult:
+    name: str
+    group: str
+    command: str
+    seconds: float
+    cached: bool
+    returncode: int
+    log: str
+
+
+class StageFailed(RuntimeError):
+    def __init__(self, result: StageResult) -> None:
+        tail = ""
+        try:
+            tail = "\n".join(Path(result.log).read_text(errors="replace").splitlines()[-25:])
+        except OSError:
+            pass
+        super().__init__(f"stage {result.name!r} failed (exit {result.returncode}); log {result.log}:\n{tail}")
+        self.result = result
+
+
+class StageRunner:
+    """Runs stages in order under ``run_dir``, skipping those already done with the same command."""
+
+    def __init__(self, run_dir: Path, env: dict[str, str] | None = None, echo: bool = True) -> None:
+        self.run_dir = Path(run_dir)
+        self.log_dir = self.run_dir / "logs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", **(env or {})}
+        self.echo = echo
+        self.results: list[StageResult] = []
+
+    def _marker(self, stage: Stage) -> Path:
+        return self.log_dir / f"{stage.name}.done"
+
+    def is_done(self, stage: Stage) -> bool:
+        marker = self._marker(stage)
+        if not marker.exists() or not all(Path(p).exists() for p in stage.outputs):
+            return False
+        return json.loads(marker.read_text()).get("command") == stage.command
+
+    def run(self, stage: Stage) -> StageResult:
+        log_path = self.log_dir / f"{stage.name}.log"
+        if self.is_done(stage):
+            previous = json.loads(self._marker(stage).read_text())
+            result = StageResult(stage.name, stage.group, stage.command, previous["seconds"], True, 0, str(log_path))
+            print(f"[cached] {stage.name} ({previous['seconds']:.0f} s when run)", flush=True)
+            self.results.append(result)
+            return result
+        print(f"[run] {stage.name}: {stage.command}", flush=True)
+        start = time.perf_counter()
+        with open(log_path, "w") as fh:
+            fh.write(f"$ {stage.command}\n")
+            fh.flush()
+            proc = subprocess.run(stage.argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
+        seconds = time.perf_counter() - start
+        result = StageResult(stage.name, stage.group, stage.command, seconds, False, proc.returncode, str(log_path))
+        self.results.append(result)
+        if proc.returncode != 0:
+            raise StageFailed(result)
+        missing = [str(p) for p in stage.outputs if not Path(p).exists()]
+        if missing:
+            result.returncode = -1
+            raise StageFailed(result) from FileNotFoundError(f"stage {stage.name} did not write {missing}")
+        self._marker(stage).write_text(json.dumps({"command": stage.command, "seconds": seconds}))
+        print(f"[done] {stage.name} in {seconds:.0f} s", flush=True)
+        return result
+
+    def summary(self) -> list[dict]:
+        return [asdict(r) for r in self.results]
+
+
+def python_script(name: str, *args: object) -> list[str]:
+    """argv running one of the project's ``scripts/`` with the current interpreter."""
+    from progressor_lerobot.paths import PROJECT_ROOT
+
+    return [sys.executable, str(PROJECT_ROOT / "scripts" / name), *[str(a) for a in args]]
+
+
+def venv_command(name: str, *args: object) -> list[str]:
+    """argv of a console script installed beside the current interpreter (lerobot-train, ...)."""
+    return [str(Path(sys.executable).parent / name), *[str(a) for a in args]]
