@@ -6,12 +6,13 @@ run, on the same machine and resolution:
 
 - full: ``annotate_dataset`` end to end (checkpoint load, metadata, goal, video decoding in the
   background thread, encoder, head, writing the columns + stats atomically), frames / s;
-- bare: ``model.embed`` alone over the same number of frames, already decoded and resized, in
+- bare: ``model.embed`` alone over the same number of frames, already decoded and preprocessed, in
   batches of the same size (the best the annotation could do), frames / s;
 
-and prints their ratio (target on CPU: >= 0.9). The bare pass is timed before and after the full
-run and averaged, so that load drifting on a shared machine does not favour either side. Python
-and library import time are not counted in either.
+and prints their ratio (target on CPU: >= 0.9). The dataset's frames have the model's input size
+by default (same resolution for both). Full runs are interleaved with bare passes and the best of
+each kind is compared, so that load from other processes on a shared machine favours neither
+side. Python and library import time are not counted in either.
 
     python benchmarks/annotation_throughput.py                    # ~2 min on 2 CPU cores
     python benchmarks/annotation_throughput.py --episodes 2 --length 30   # a quick smoke run
@@ -20,6 +21,7 @@ and library import time are not counted in either.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import tempfile
 import time
@@ -41,11 +43,16 @@ def bare_forward(model, frames: torch.Tensor, batch_size: int, device: torch.dev
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--episodes", type=int, default=4, help="episodes in the synthetic dataset (default: 4)")
+    p.add_argument("--episodes", type=int, default=8, help="episodes in the synthetic dataset (default: 8)")
     p.add_argument("--length", type=int, default=100, help="frames per episode (default: 100)")
-    p.add_argument("--image-size", type=int, default=96, help="dataset frame size in pixels (default: 96)")
+    p.add_argument("--image-size", type=int, default=None,
+                   help="dataset frame size in pixels (default: the model's input size, so that both measurements "
+                        "run at the same resolution)")
+    p.add_argument("--repeats", type=int, default=2,
+                   help="full runs, interleaved with repeats + 1 bare passes; the best of each is compared (default: 2)")
     p.add_argument("--variant", default="metaworld",
-                   help="Progressor variant: metaworld (ResNet18, 84 px, default), epic (ResNet34, 224 px), small, tiny")
+                   help="Progressor variant: metaworld (ResNet18, 84 px, default), epic (ResNet34, 224 px), "
+                        "small, tiny")
     p.add_argument("--batch-size", type=int, default=32, help="frames per batch for both measurements (default: 32)")
     p.add_argument("--device", default="auto", help="auto | cpu | cuda (default: auto)")
     p.add_argument("--workdir", default=None, help="where to build the dataset (default: a temporary folder)")
@@ -60,14 +67,16 @@ def main(argv: list[str] | None = None) -> int:
     from progressor_lerobot.synthetic import make_synthetic_dataset
 
     device = resolve_device(args.device)
+    config = ProgressorConfig.from_name(args.variant)
+    image_size = args.image_size or config.image_size
     with tempfile.TemporaryDirectory(dir=args.workdir) as tmp:
         tmp = Path(tmp)
         n_correct = (args.episodes + 1) // 2
         root = make_synthetic_dataset(tmp / "bench", "local/bench", n_correct=n_correct,
                                       n_failed=args.episodes - n_correct, length=args.length,
-                                      image_size=args.image_size, seed=0)
+                                      image_size=image_size, seed=0)
         torch.manual_seed(0)
-        model = Progressor(ProgressorConfig.from_name(args.variant)).eval()
+        model = Progressor(config).eval()
         if args.variant in ("epic", "metaworld"):
             checkpoint = tmp / f"progressor_{args.variant}.pth"
             torch.save({"state_dict": model.state_dict()}, checkpoint)
@@ -77,8 +86,6 @@ def main(argv: list[str] | None = None) -> int:
         model = ProgressorAnnotator.load(str(checkpoint), device, AnnotatorOptions()).model
 
         # Already-decoded, already-resized frames for the bare pass (not timed).
-        import json
-
         fps = json.loads((root / "meta" / "info.json").read_text())["fps"]
         reader = FrameReader(fps)
         spans = episode_spans(root, "observation.images.fixed")
@@ -86,7 +93,6 @@ def main(argv: list[str] | None = None) -> int:
         n = len(frames)
 
         bare_forward(model, frames[: 2 * args.batch_size], args.batch_size, device)  # warm-up
-        bare_1 = bare_forward(model, frames, args.batch_size, device)
         cfg = AnnotateConfig(repo="local/bench", root=root, checkpoint=str(checkpoint), batch_size=args.batch_size,
                              device=str(device), progress=False)
         # Imports the write step needs, so that the full run is not charged for importing them.
@@ -94,20 +100,26 @@ def main(argv: list[str] | None = None) -> int:
         import lerobot.datasets.compute_stats  # noqa: F401
         import lerobot.datasets.feature_utils  # noqa: F401
 
-        t0, c0 = time.perf_counter(), time.process_time()
-        summary = annotate_dataset(cfg)
-        full, full_cpu = time.perf_counter() - t0, time.process_time() - c0
-        bare_2 = bare_forward(model, frames, args.batch_size, device)
+        bare_runs, full_runs, summaries = [bare_forward(model, frames, args.batch_size, device)], [], []
+        for _ in range(args.repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            summaries.append(annotate_dataset(cfg))
+            full_runs.append((time.perf_counter() - t0, time.process_time() - c0))
+            bare_runs.append(bare_forward(model, frames, args.batch_size, device))
 
-    bare, bare_cpu = (bare_1[0] + bare_2[0]) / 2, (bare_1[1] + bare_2[1]) / 2
+    # Best of each: on a shared machine, load from other processes only ever slows a run down.
+    bare, bare_cpu = min(bare_runs)
+    best = min(range(len(full_runs)), key=lambda i: full_runs[i][0])
+    (full, full_cpu), summary = full_runs[best], summaries[best]
     assert summary.frames == n
     print(f"device: {device}, threads: {torch.get_num_threads()}, variant: {args.variant} "
           f"({model.config.image_size} px), dataset: {args.episodes} episodes x {args.length} frames at "
-          f"{args.image_size} px, batch {args.batch_size}")
+          f"{image_size} px, batch {args.batch_size}")
     stages = ", ".join(f"{k} {v:.2f} s" for k, v in summary.stage_seconds.items())
-    print(f"full annotation: {n} frames in {full:.2f} s = {n / full:.1f} frames/s ({stages}; CPU time {full_cpu:.2f} s)")
+    print(f"full annotation: {n} frames in {full:.2f} s = {n / full:.1f} frames/s "
+          f"({stages}; CPU time {full_cpu:.2f} s; all runs: {', '.join(f'{w:.2f}' for w, _ in full_runs)} s)")
     print(f"bare encoder forward: {n} frames in {bare:.2f} s = {n / bare:.1f} frames/s "
-          f"(runs: {bare_1[0]:.2f} s, {bare_2[0]:.2f} s; CPU time {bare_cpu:.2f} s)")
+          f"(CPU time {bare_cpu:.2f} s; all runs: {', '.join(f'{w:.2f}' for w, _ in bare_runs)} s)")
     # Wall clock is what the target is about; CPU time shows the overhead when other processes share the cores.
     print(f"ratio full/bare: {bare / full:.3f} (target >= 0.9; by process CPU time: {bare_cpu / full_cpu:.3f})")
     return 0

@@ -2,7 +2,8 @@
 
 A stage is one command line (the same one a user would type) plus the outputs it promises. A stage
 whose outputs exist and whose ``.done`` marker records the same command is skipped, so a long run
-interrupted anywhere resumes where it stopped, and a changed setting reruns only what it affects.
+interrupted anywhere resumes where it stopped. Stages form chains (one per task): once a stage of a
+chain really runs, every later stage of that chain runs again too, since its inputs changed.
 Every stage logs to ``<run>/logs/<name>.log`` and records its wall-clock seconds.
 """
 
@@ -12,6 +13,7 @@ import json
 import logging
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -27,6 +29,8 @@ class Stage:
     argv: list[str]
     outputs: list[Path] = field(default_factory=list)
     group: str = ""  # the benchmark's stage kind (data, pretrain, annotate, train, eval, ...)
+    clean: list[Path] = field(default_factory=list)  # removed before the stage runs (stale partial outputs)
+    stdout: Path | None = None  # where the command's standard output goes (default: the stage's log)
 
     @property
     def command(self) -> str:
@@ -65,9 +69,16 @@ class StageRunner:
         self.env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", **(env or {})}
         self.echo = echo
         self.results: list[StageResult] = []
+        self._chain_dirty = False
+
+    def reset_chain(self) -> None:
+        """Start a new chain of stages whose cache validity does not depend on the previous one."""
+        self._chain_dirty = False
 
     def _marker(self, stage: Stage) -> Path:
-        return self.log_dir / f"{stage.name}.done"
+        path = self.log_dir / f"{stage.name}.done"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
 
     def is_done(self, stage: Stage) -> bool:
         marker = self._marker(stage)
@@ -77,18 +88,28 @@ class StageRunner:
 
     def run(self, stage: Stage) -> StageResult:
         log_path = self.log_dir / f"{stage.name}.log"
-        if self.is_done(stage):
+        if not self._chain_dirty and self.is_done(stage):
             previous = json.loads(self._marker(stage).read_text())
             result = StageResult(stage.name, stage.group, stage.command, previous["seconds"], True, 0, str(log_path))
             print(f"[cached] {stage.name} ({previous['seconds']:.0f} s when run)", flush=True)
             self.results.append(result)
             return result
+        self._chain_dirty = True
+        self._marker(stage).unlink(missing_ok=True)
+        for path in stage.clean:
+            shutil.rmtree(path, ignore_errors=True)
+        log_path.parent.mkdir(parents=True, exist_ok=True)
         print(f"[run] {stage.name}: {stage.command}", flush=True)
         start = time.perf_counter()
         with open(log_path, "w") as fh:
             fh.write(f"$ {stage.command}\n")
             fh.flush()
-            proc = subprocess.run(stage.argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
+            if stage.stdout is not None:
+                Path(stage.stdout).parent.mkdir(parents=True, exist_ok=True)
+                with open(stage.stdout, "w") as out:
+                    proc = subprocess.run(stage.argv, stdout=out, stderr=fh, env=self.env)
+            else:
+                proc = subprocess.run(stage.argv, stdout=fh, stderr=subprocess.STDOUT, env=self.env)
         seconds = time.perf_counter() - start
         result = StageResult(stage.name, stage.group, stage.command, seconds, False, proc.returncode, str(log_path))
         self.results.append(result)
@@ -98,6 +119,8 @@ class StageRunner:
         if missing:
             result.returncode = -1
             raise StageFailed(result) from FileNotFoundError(f"stage {stage.name} did not write {missing}")
+        if stage.stdout is not None and not Path(stage.stdout).stat().st_size:
+            raise StageFailed(result) from ValueError(f"stage {stage.name} printed nothing to {stage.stdout}")
         self._marker(stage).write_text(json.dumps({"command": stage.command, "seconds": seconds}))
         print(f"[done] {stage.name} in {seconds:.0f} s", flush=True)
         return result

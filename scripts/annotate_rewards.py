@@ -30,7 +30,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repo", required=True,
-                   help="a recipe name from datasets/*.yaml (gives root, camera and goal rule), or a LeRobot dataset id")
+                   help="a recipe name from datasets/*.yaml (gives root, camera and goal rule), "
+                        "or a LeRobot dataset id")
     p.add_argument("--root", default=None,
                    help="the dataset's folder (default: the recipe's root, else $HF_LEROBOT_HOME/<repo>)")
     p.add_argument("--model", default="progressor", choices=available_annotators(),
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
     from progressor_lerobot.annotation.base import AnnotationError
-    from progressor_lerobot.annotation.pipeline import AnnotateConfig, annotate_dataset
+    from progressor_lerobot.annotation.pipeline import AnnotateConfig, PushError, annotate_dataset
     from progressor_lerobot.recipes import RecipeError
 
     try:
@@ -122,6 +123,13 @@ def main(argv: list[str] | None = None) -> int:
     except (AnnotationError, RecipeError, FileExistsError) as e:
         print(f"error: {e}\nnothing was written.", file=sys.stderr)
         return 2
+    except PushError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("interrupted: the dataset is as it was, unless the final atomic write had already finished.",
+              file=sys.stderr)
+        return 130
     print(summary.format())
     if args.rerun:
         print(f"rerun recording: {args.rerun} (open it with `rerun {args.rerun}`)")

@@ -18,6 +18,7 @@ import logging
 import sys
 
 from progressor_lerobot.training.augment import add_augment_args, augment_from_args
+from progressor_lerobot.training.checkpoint import check_output_dir
 from progressor_lerobot.training.corpora import CorpusError, add_corpus_args, corpus_from_args
 from progressor_lerobot.training.pretrain import PretrainConfig, pretrain
 
@@ -78,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     config = config_from_args(args)
     try:
+        check_output_dir(args.output_dir, args.resume)  # before the (possibly long) corpus loading
         videos = corpus_from_args(args)
         held_out = corpus_from_args(args, prefix="held-out-") if args.held_out_corpus else None
         final, _ = pretrain(videos, config, args.output_dir, resume=args.resume, held_out=held_out,

@@ -22,6 +22,7 @@ import logging
 import sys
 
 from progressor_lerobot.training.augment import add_augment_args, augment_from_args
+from progressor_lerobot.training.checkpoint import check_output_dir
 from progressor_lerobot.training.corpora import CorpusError, EPISODE_FILTERS, add_corpus_args, corpus_from_args, \
     load_corpus, preload
 from progressor_lerobot.training.refine import GOAL_SOURCES, SIGMA_SOURCES, RefineConfig, refine
@@ -80,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     try:
+        check_output_dir(args.output_dir, args.resume)  # before the (possibly long) corpus loading
         config = config_from_args(args)
         expert = corpus_from_args(args)
         non_expert = []

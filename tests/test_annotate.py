@@ -272,6 +272,11 @@ def test_output_repo_writes_a_copy_and_leaves_source(dataset, checkpoints, tmp_p
                    "--output-repo", "local/annotated_copy") == 0
     assert tree_hashes(dataset) == before
     assert read_frame_columns(out, ["reward.progressor"])["reward.progressor"].shape == (TOTAL,)
+    # A second copy to the same place is refused before any work, unless --overwrite.
+    assert run_cli("--repo", REPO, "--root", str(dataset), "--checkpoint", str(run_dir),
+                   "--output-repo", "local/annotated_copy") == 2
+    assert run_cli("--repo", REPO, "--root", str(dataset), "--checkpoint", str(run_dir),
+                   "--output-repo", "local/annotated_copy", "--overwrite") == 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -333,7 +338,8 @@ def test_goal_distance_reward_by_hand():
     goal = torch.tensor([0.0, 1.0])
     s = [-1.0, -np.sqrt(9 + 9), 0.0]
     np.testing.assert_allclose(goal_distance_reward(emb, goal, "distance"), s, atol=1e-6)
-    np.testing.assert_allclose(goal_distance_reward(emb, goal, "difference"), [0.0, s[1] - s[0], s[2] - s[1]], atol=1e-6)
+    np.testing.assert_allclose(goal_distance_reward(emb, goal, "difference"), [0.0, s[1] - s[0], s[2] - s[1]],
+                               atol=1e-6)
     np.testing.assert_allclose(goal_distance_reward(emb[:1], goal, "difference"), [0.0])
 
 

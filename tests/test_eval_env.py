@@ -259,9 +259,6 @@ def test_rollout_reports_the_envs_success():
     """A successful rollout (the scripted expert) is a success in lerobot-eval's rollout, ending early."""
     from lerobot.processor import PolicyProcessorPipeline
     from lerobot.scripts.lerobot_eval import rollout
-    from progressor_lerobot.sim.env import quiet_expert_warnings
-
-    quiet_expert_warnings()
     import lerobot_env_progressor_sim  # noqa: F401
     from lerobot.envs import make_env, make_env_config
 

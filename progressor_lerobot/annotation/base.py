@@ -178,7 +178,8 @@ class GoalDistanceAnnotator(EmbeddingAnnotator):
         try:
             encoder = load_reward_encoder(cls.kind, checkpoint, device)
         except Exception as err:  # noqa: BLE001 - any load failure means "not a usable checkpoint"
-            raise AnnotationError(f"--checkpoint {checkpoint} is not a usable {cls.name.upper()} checkpoint: {err}") from err
+            raise AnnotationError(
+                f"--checkpoint {checkpoint} is not a usable {cls.name.upper()} checkpoint: {err}") from err
         return cls(encoder, str(checkpoint), options, column, device)
 
     def embed(self, frames: Tensor) -> Tensor:

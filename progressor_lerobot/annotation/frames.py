@@ -78,6 +78,7 @@ class FrameReader:
     def __init__(self, fps: float, backend: str | None = None):
         self.fps = float(fps)
         self.backend = backend or ("torchcodec" if torchcodec_available() else "pyav")
+        log.debug("decoding videos with %s", self.backend)
         self._path: Path | None = None
         self._decoder = None
 

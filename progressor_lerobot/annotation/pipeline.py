@@ -39,6 +39,10 @@ log = logging.getLogger(__name__)
 CAMERA_PREFIX = "observation.images."
 
 
+class PushError(RuntimeError):
+    """The annotation was written, but ``--push-to-hub`` failed."""
+
+
 @dataclass
 class AnnotateConfig:
     """Options of one annotation run (the command's flags)."""
@@ -232,12 +236,9 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     if cfg.batch_size < 1:
         raise AnnotationError(f"--batch-size must be >= 1, got {cfg.batch_size}")
     device = resolve_device(cfg.device)
-    if annotator is None:
-        options = AnnotatorOptions(alpha=cfg.alpha, baseline_reward=cfg.baseline_reward)
-        annotator = get_annotator(cfg.model).load(cfg.checkpoint, device, options, column=cfg.column)
-    prior = read_provenance(root)
-    for name in annotator.columns:
-        check_column(name, features, prior)
+    out = _output_root(cfg, root)
+    if out is not None and out.exists() and not cfg.overwrite and out.absolute() != root.absolute():
+        raise AnnotationError(f"the output folder {out} already exists; pass --overwrite to replace it")
 
     table = frame_table(root)
     total = int(info["total_frames"])
@@ -251,8 +252,17 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     spans = episode_spans(root, camera)
     reader = FrameReader(info["fps"])
     goal_frame, goal = choose_goal(cfg, recipe.goal, spans, success, reader)
+
+    if annotator is None:
+        options = AnnotatorOptions(alpha=cfg.alpha, baseline_reward=cfg.baseline_reward)
+        annotator = get_annotator(cfg.model).load(cfg.checkpoint, device, options, column=cfg.column)
+    prior = read_provenance(root)
+    for name in annotator.columns:
+        check_column(name, features, prior)
     annotator.prepare(goal_frame)
 
+    log.info("annotating %d frames in %d episodes of %s (camera %s, goal %s) with %s on %s, videos decoded by %s",
+             total, len(spans), root, camera, goal, annotator.name, device, reader.backend)
     t_setup = time.perf_counter()
     values = {c: np.zeros(total, dtype=np.float32) for c in annotator.columns}
     stream = FrameStream(spans, reader, cfg.batch_size, cfg.prefetch, pin_memory=device.type == "cuda")
@@ -265,9 +275,9 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
             for c in annotator.columns:
                 values[c][sl] = result[c]
             if on_episode is not None:
-                on_episode(EpisodeAnnotation(span.episode_index, None if success is None else success[span.episode_index],
-                                             result, root, camera, span.dataset_from_index, annotator.column,
-                                             span, float(info["fps"])))
+                label = None if success is None else success[span.episode_index]
+                on_episode(EpisodeAnnotation(span.episode_index, label, result, root, camera, span.dataset_from_index,
+                                             annotator.column, span, float(info["fps"])))
 
     t_annotate = time.perf_counter()
     provenance = {
@@ -280,7 +290,6 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
         "tool_version": __version__,
         "time": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     }
-    out = _output_root(cfg, root)
     written = write_frame_columns(root, values, output_root=out, provenance=provenance, overwrite=cfg.overwrite)
     t_write = time.perf_counter()
     seconds = t_write - t0
@@ -288,17 +297,23 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     if cfg.push_to_hub:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        LeRobotDataset(cfg.output_repo or recipe.repo_id, root=written).push_to_hub()
+        repo_id = cfg.output_repo or recipe.repo_id
+        try:
+            LeRobotDataset(repo_id, root=written).push_to_hub()
+        except Exception as err:  # noqa: BLE001 - network, auth and hub errors all mean "not pushed"
+            raise PushError(f"the annotated dataset was written to {written}, but pushing it to the Hub as "
+                            f"{repo_id} failed: {err}") from err
 
     main = values[annotator.column]
     means = {}
     for label, want in (("correct", True), ("failed", False)):
         picked = [s for s in spans if success is not None and success[s.episode_index] == want]
-        frames = np.concatenate([main[s.dataset_from_index:s.dataset_from_index + s.length] for s in picked]) if picked else None
-        means[label] = None if frames is None else float(frames.mean())
+        chosen = [main[s.dataset_from_index:s.dataset_from_index + s.length] for s in picked]
+        means[label] = float(np.concatenate(chosen).mean()) if chosen else None
     summary = AnnotationSummary(Path(written), annotator.columns, total, len(spans), seconds,
                                 means["correct"], means["failed"], goal, provenance,
-                                {"setup": t_setup - t0, "annotate": t_annotate - t_setup, "write": t_write - t_annotate})
+                                {"setup": t_setup - t0, "annotate": t_annotate - t_setup,
+                                 "write": t_write - t_annotate})
     log.debug("%s", summary.format())
     return summary
 
@@ -315,8 +330,9 @@ def _check_result(result: dict[str, np.ndarray], annotator: Annotator, span: Epi
         bad = np.flatnonzero(~np.isfinite(v))
         if len(bad):
             raise AnnotationError(f"annotator {annotator.name} produced non-finite {c} in episode {span.episode_index} "
-                                  f"at frames {bad[:10].tolist()}{' ...' if len(bad) > 10 else ''}; nothing was written "
+                                  f"at frames {bad[:10].tolist()}{' ...' if len(bad) > 10 else ''}; "
+                                  "nothing was written "
                                   "(is the checkpoint corrupt or trained at another resolution?)")
 
 
-__all__ = ["AnnotateConfig", "AnnotationSummary", "EpisodeAnnotation", "annotate_dataset"]
+__all__ = ["AnnotateConfig", "AnnotationSummary", "EpisodeAnnotation", "PushError", "annotate_dataset"]

@@ -115,8 +115,9 @@ class ProgressorAnnotator(EmbeddingAnnotator):
             # torch.distributions validates its parameters: a NaN mu or sigma surfaces here.
             if torch.isfinite(embeddings).all() and "invalid values" not in str(err):
                 raise
+            first_line = str(err).splitlines()[0]
             raise AnnotationError(f"the Progressor model produced non-finite values (NaN/inf) for this episode; "
-                                  f"nothing was written (is the checkpoint corrupt?): {str(err).splitlines()[0]}") from err
+                                  f"nothing was written (is the checkpoint corrupt?): {first_line}") from err
         mu, sigma = self.columns[1:]
         return {self.column: reward_from_normal(dist, self.alpha), mu: dist.mean, sigma: dist.stddev}
 

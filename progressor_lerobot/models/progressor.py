@@ -52,6 +52,9 @@ class ProgressorConfig:
     fc_hidden: int = 512
     trunk_dims: tuple[int, ...] = (2048, 256)
     embed_scale: float = 16.0
+    # The release's state_dict cannot say whether the Meta-World network kept the ResNet max-pool (it has no
+    # weights); the description keeps it. Set False if a release's rewards show otherwise.
+    stem_maxpool: bool = True
     convnet_channels: tuple[int, ...] = (16, 32, 64, 64)
 
     def __post_init__(self) -> None:
@@ -134,6 +137,8 @@ def build_encoder(config: ProgressorConfig) -> nn.Module:
         net = builder(weights=None)
         if config.small_stem:
             net.conv1 = nn.Conv2d(3, 64, kernel_size=3, stride=1, padding=1, bias=False)
+        if not config.stem_maxpool:
+            net.maxpool = nn.Identity()
         feat_dim = net.fc.in_features
     net.fc = nn.Sequential(nn.Linear(feat_dim, config.fc_hidden), nn.ReLU(inplace=True),
                            nn.Linear(config.fc_hidden, config.embed_dim))

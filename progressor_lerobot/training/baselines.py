@@ -35,6 +35,9 @@ gamma = 0.98. Sampling follows the release: start in [0, T-3], goal in [start+1,
 
 Augmentation, as both releases' ``rctraj`` option: one random resized crop (scale 0.2-1) shared by all
 frames of a sample. Optimiser: Adam, lr 1e-4, batch 32, as both releases.
+
+The run itself (accelerate, progress bar, metrics.jsonl, checkpoints, resume) is Progressor's
+pretraining loop (:mod:`.loop`, :mod:`.checkpoint`), so both kinds of model train and save the same way.
 """
 
 from __future__ import annotations
@@ -318,7 +321,7 @@ class BaselineTrainConfig:
     def preset(cls, name: str, method: str, **overrides: Any) -> BaselineTrainConfig:
         """``default``: the releases' ResNet50 at 224 px, batch 32, Adam lr 1e-4, for one GPU (or several via
         accelerate), for Progressor's 30k iterations so that the comparison spends equal compute (the
-        releases ran far longer on Ego4D). ``small``: ResNet18 at 64 px, batch 16, 2000 steps, for a CPU."""
+        releases ran far longer on Ego4D). ``small``: ResNet18 at 64 px, batch 16, lr 3e-4, 2000 steps, for a CPU."""
         if name == "default":
             base = cls(method=method)
         elif name == "small":

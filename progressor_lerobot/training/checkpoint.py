@@ -79,3 +79,14 @@ def load_checkpoint(path: str | Path, model, optimizer: torch.optim.Optimizer | 
         optimizer.load_state_dict(torch.load(path / OPTIMIZER_FILE, map_location="cpu", weights_only=True))
     meta = json.loads(state_file.read_text())
     return TrainingState(step=int(meta["step"]), config=meta.get("config", {}))
+
+
+def check_output_dir(output_dir: str | Path, resume: bool) -> Path | None:
+    """The checkpoint to resume from (None for a fresh run); refuses to mix a new run into an old one."""
+    existing = latest_checkpoint(output_dir)
+    if existing is not None and not resume:
+        raise FileExistsError(f"{output_dir} already has checkpoints (latest {existing.name}); pass --resume to "
+                              "continue that run, or choose another --output-dir")
+    if resume and existing is None:
+        raise FileNotFoundError(f"--resume: no checkpoint under {checkpoint_root(output_dir)}")
+    return existing

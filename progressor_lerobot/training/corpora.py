@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -159,6 +160,33 @@ class FileVideo:
         return state
 
 
+_DECODER_CACHES: dict[int, object] = {}
+
+
+def _decode(video_path: Path, timestamps: list[float], tolerance_s: float):
+    """LeRobot's decoder with a torchcodec decoder cache private to this process.
+
+    LeRobot's module-wide cache, filled in the parent before DataLoader workers fork, would hand the
+    workers decoders that share one file handle (and its offset) with the parent: torchcodec then
+    reads garbage ("Invalid data found when processing input").
+    """
+    from lerobot.datasets.video_utils import (
+        VideoDecoderCache,
+        decode_video_frames,
+        decode_video_frames_torchcodec,
+        get_safe_default_video_backend,
+    )
+
+    if get_safe_default_video_backend() != "torchcodec":
+        return decode_video_frames(video_path, timestamps, tolerance_s=tolerance_s, return_uint8=True)
+    cache = _DECODER_CACHES.get(os.getpid())
+    if cache is None:
+        _DECODER_CACHES.clear()  # inherited from the parent: never touch those decoders
+        cache = _DECODER_CACHES[os.getpid()] = VideoDecoderCache()
+    return decode_video_frames_torchcodec(video_path, timestamps, tolerance_s, decoder_cache=cache,
+                                          return_uint8=True)
+
+
 @dataclass
 class LeRobotEpisodeVideo:
     """One episode of one camera of a LeRobot v3 dataset, decoded from its (shared) video file.
@@ -177,12 +205,10 @@ class LeRobotEpisodeVideo:
         return self.length
 
     def frames(self, indices: Sequence[int]) -> np.ndarray:
-        from lerobot.datasets.video_utils import decode_video_frames
-
         timestamps = [self.from_timestamp + int(i) / self.fps for i in indices]
         # Decode each distinct frame once; a triplet may repeat a frame (e.g. j == g at annotation).
         unique = sorted(set(timestamps))
-        decoded = decode_video_frames(self.video_path, unique, tolerance_s=0.5 / self.fps, return_uint8=True)
+        decoded = _decode(self.video_path, unique, tolerance_s=0.5 / self.fps)
         frames = _to_hwc_uint8(decoded)
         where = {t: k for k, t in enumerate(unique)}
         return frames[[where[t] for t in timestamps]]

@@ -24,7 +24,7 @@ from torch import nn
 
 from progressor_lerobot.models.progressor import Progressor
 from progressor_lerobot.training.augment import AugmentConfig, FrameAugment, SharedTransform
-from progressor_lerobot.training.checkpoint import latest_checkpoint, load_checkpoint
+from progressor_lerobot.training.checkpoint import check_output_dir, load_checkpoint
 from progressor_lerobot.training.corpora import Video
 from progressor_lerobot.training.losses import LossOutput, pretrain_loss, push_back_loss
 from progressor_lerobot.training.loop import endless, make_loader, to_device, train_loop
@@ -110,12 +110,7 @@ def refine(pretrained: str | Path, expert_videos: Sequence[Video], non_expert_vi
         raise ValueError("push-back needs non-expert videos (failed demonstrations or rollouts)")
     accelerator = accelerator or Accelerator()
     output_dir = Path(output_dir)
-    existing = latest_checkpoint(output_dir)
-    if existing is not None and not resume:
-        raise FileExistsError(f"{output_dir} already has checkpoints (latest {existing.name}); pass --resume to "
-                              "continue, or choose another --output-dir")
-    if resume and existing is None:
-        raise FileNotFoundError(f"--resume: no checkpoint under {output_dir / 'checkpoints'}")
+    existing = check_output_dir(output_dir, resume)
     output_dir.mkdir(parents=True, exist_ok=True)
 
     torch.manual_seed(config.seed)

@@ -163,7 +163,9 @@ class TripletDataset(IterableDataset):
         worker = info.id if info is not None else 0
         self.sampler.reseed(self.seed * 1000 + worker)
         goal_rng = np.random.default_rng(self.seed * 1000 + worker + 7)
-        torch.manual_seed(self.seed * 1000 + worker)  # the augmentations draw from torch's generator
+        if info is not None:
+            # Reproducible crops per worker; the main process's own generator is left alone.
+            torch.manual_seed(self.seed * 1000 + worker)
         for t in self.sampler:
             goal = None
             if self.goal_videos:

@@ -1,0 +1,356 @@
+"""The paper's study on the sim stand-ins: data, reward models, annotation, policies, rollouts.
+
+For each task the pipeline (every stage one documented command, cached and resumable through
+:mod:`progressor_lerobot.stages`):
+
+1. ``make_sim_demos.py``: the dataset (correct + failed demonstrations, seed ``data_seed``) and a
+   separate corpus of expert demonstrations of the same task (``task-experts``, the paper's sim
+   setting; seed ``corpus_seed``), which never contains the dataset's episodes;
+2. ``pretrain_progressor.py`` and ``pretrain_baseline.py --method r3m|vip`` on that corpus;
+3. ``annotate_rewards.py`` with all three, then ``evaluate_rewards.py --json`` and
+   ``plot_rewards.py --png --save``;
+4. ``lerobot-train``: vanilla ACT and RWR-ACT with each annotator (identical seeds, steps and
+   hyper-parameters), over ``policy_seeds``;
+5. ``lerobot-eval`` through the ``progressor_sim`` env plugin: ``eval_episodes`` rollouts on test
+   seeds (from :data:`~progressor_lerobot.evaluation.TEST_SEED_START`), and optionally
+   ``val_episodes`` on validation seeds (from 0), which are the only ones used for choices;
+6. ``results.md`` / ``results.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import re
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from progressor_lerobot import __version__
+from progressor_lerobot.evaluation import TEST_SEED_START, VALIDATION_SEED_START, eval_command
+from progressor_lerobot.paths import PROJECT_ROOT
+from progressor_lerobot.stages import Stage, StageRunner, python_script, venv_command
+
+TASKS = ("drawer-open", "drawer-close", "push-block", "pick-place")
+ANNOTATORS = ("progressor", "r3m", "vip")
+
+
+@dataclass(frozen=True)
+class Method:
+    """One policy to train: stock ACT, or RWR-ACT on one annotator's reward column."""
+
+    name: str
+    policy_type: str
+    reward: str | None = None
+    extra: tuple[str, ...] = ()
+
+    def policy_args(self) -> list[str]:
+        args = [f"--policy.type={self.policy_type}"]
+        if self.reward is not None:
+            args.append(f"--policy.reward_key=reward.{self.reward}")
+        return args + list(self.extra)
+
+
+PAPER_METHODS = (
+    Method("ACT", "act"),
+    Method("R3M-RWR-ACT", "rwr_act", "r3m", ("--policy.omega=0.1",)),
+    Method("VIP-RWR-ACT", "rwr_act", "vip", ("--policy.omega=0.1",)),
+    Method("Progressor-RWR-ACT", "rwr_act", "progressor", ("--policy.omega=0.1",)),
+)
+# Ours, not the paper's: rewards standardised over the dataset so that omega acts on a known scale
+# (the paper's omega = 0.1 on raw rewards can leave the weights almost uniform; see evaluate_rewards).
+NORMALISED_METHOD = Method("Progressor-RWR-ACT (std. reward, omega=1; ours)", "rwr_act", "progressor",
+                           ("--policy.omega=1.0", "--policy.standardize_reward=true"))
+
+
+@dataclass(frozen=True)
+class Scale:
+    name: str
+    n_correct: int
+    n_failed: int
+    episode_length: int
+    image_size: int
+    corpus_episodes: int
+    progressor_args: tuple[str, ...]
+    baseline_args: tuple[str, ...]
+    act_args: tuple[str, ...]
+    train_steps: int
+    batch_size: int
+    policy_seeds: tuple[int, ...]
+    eval_episodes: int
+    val_episodes: int
+    methods: tuple[Method, ...] = PAPER_METHODS
+    device: str = "cpu"
+
+
+# A reduced ACT for CPUs: ResNet18 from scratch, 2 encoder / 1 decoder layers; chunking as the paper.
+_SMALL_ACT = ("--policy.dim_model=128", "--policy.n_heads=4", "--policy.dim_feedforward=512",
+              "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1", "--policy.latent_dim=16",
+              "--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-4",
+              "--policy.optimizer_lr_backbone=1e-4")
+_TINY_ACT = ("--policy.dim_model=32", "--policy.n_heads=2", "--policy.dim_feedforward=64",
+             "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1", "--policy.latent_dim=8",
+             "--policy.chunk_size=10", "--policy.n_action_steps=10", "--policy.vision_backbone=resnet18")
+
+SCALES: dict[str, Scale] = {
+    # End-to-end check of every stage in a few minutes (CI's integration test): numbers mean nothing.
+    "tiny": Scale("tiny", 1, 1, 110, 32, 1, ("--model", "tiny", "--steps", "4", "--batch-size", "4"),
+                  ("--config", "small", "--steps", "2", "--batch-size", "4", "--image-size", "32"),
+                  _TINY_ACT, 2, 4, (0,), 1, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
+    # The README's main job: one task, small but real, about 15 minutes on 2 CPU cores. The tiny
+    # Progressor (a 4-layer CNN at 32 px) already separates correct from failed drawer-open demos.
+    "smoke": Scale("smoke", 4, 4, 120, 64, 4,
+                   ("--model", "tiny", "--steps", "300", "--batch-size", "32", "--preload", "32"),
+                   ("--config", "small", "--image-size", "32", "--steps", "100", "--batch-size", "16",
+                    "--preload", "32"),
+                   _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
+    # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px.
+    "cpu": Scale("cpu", 20, 20, 200, 64, 10,
+                 ("--model", "tiny", "--steps", "2000", "--batch-size", "32", "--preload", "32"),
+                 ("--config", "small", "--image-size", "32", "--steps", "1000", "--batch-size", "16",
+                  "--preload", "32"),
+                 _SMALL_ACT, 1500, 8, (0, 1), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,)),
+    # The paper's hyper-parameters (GPU): full ACT, batch 64, lr 1e-5, chunk 30; paper-sized reward models.
+    "paper": Scale("paper", 20, 20, 200, 96, 20, ("--config", "paper"), ("--config", "default"),
+                   ("--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-5",
+                    "--policy.optimizer_lr_backbone=1e-5"),
+                   20000, 64, (0, 1), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,), device="cuda"),
+}
+
+DATA_SEED, CORPUS_SEED = 0, 1
+
+
+def slug(name: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
+
+
+@dataclass
+class TaskPaths:
+    root: Path
+
+    @property
+    def dataset(self) -> Path:
+        return self.root / "data" / "demos"
+
+    @property
+    def corpus(self) -> Path:
+        return self.root / "data" / "experts"
+
+    def reward_model(self, annotator: str) -> Path:
+        return self.root / "reward_models" / annotator
+
+    def policy(self, method: Method, seed: int) -> Path:
+        return self.root / "policies" / f"{slug(method.name)}_seed{seed}"
+
+    def evaluation(self, method: Method, seed: int, split: str) -> Path:
+        return self.root / "eval" / split / f"{slug(method.name)}_seed{seed}"
+
+
+def task_stages(task: str, scale: Scale, paths: TaskPaths) -> list[Stage]:
+    """Every stage of one task, in order (see the module docstring)."""
+    repo = f"local/bench_{slug(task)}"
+    info = paths.dataset / "meta" / "info.json"
+    sim = ("--task", task, "--episode-length", scale.episode_length, "--image-size", scale.image_size, "--overwrite")
+    stages = [
+        Stage(f"{task}/data", python_script("make_sim_demos.py", *sim, "--correct", scale.n_correct, "--failed",
+                                            scale.n_failed, "--repo", repo, "--root", paths.dataset, "--seed", DATA_SEED),
+              [info], "data"),
+        Stage(f"{task}/corpus", python_script("make_sim_demos.py", *sim, "--correct", scale.corpus_episodes,
+                                              "--failed", 0, "--repo", repo + "_experts", "--root", paths.corpus,
+                                              "--seed", CORPUS_SEED),
+              [paths.corpus / "meta" / "info.json"], "data"),
+    ]
+    corpus = ("--corpus", f"lerobot:{paths.corpus}", "--episodes", "success")
+    out = paths.reward_model("progressor")
+    stages.append(Stage(f"{task}/pretrain-progressor",
+                        python_script("pretrain_progressor.py", *corpus, "--output-dir", out, *scale.progressor_args),
+                        [out / "model"], "pretrain", clean=[out]))
+    for method in ("r3m", "vip"):
+        out = paths.reward_model(method)
+        stages.append(Stage(f"{task}/pretrain-{method}",
+                            python_script("pretrain_baseline.py", "--method", method, *corpus, "--output-dir", out,
+                                          "--device", scale.device, *scale.baseline_args),
+                            [out / "model"], "pretrain", clean=[out]))
+    for annotator in ANNOTATORS:
+        stages.append(Stage(f"{task}/annotate-{annotator}",
+                            python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
+                                          annotator, "--checkpoint", paths.reward_model(annotator) / "model",
+                                          "--device", scale.device, "--no-progress"),
+                            [info], "annotate"))
+    stages.append(Stage(f"{task}/reward-quality",
+                        python_script("evaluate_rewards.py", "--repo", repo, "--root", paths.dataset, "--json"),
+                        [paths.root / "reward_quality.json"], "annotate", stdout=paths.root / "reward_quality.json"))
+    stages.append(Stage(f"{task}/plot",
+                        python_script("plot_rewards.py", "--repo", repo, "--root", paths.dataset, "--png",
+                                      paths.root / "rewards.png", "--save", paths.root / "rewards.rrd",
+                                      "--camera", "fixed"),
+                        [paths.root / "rewards.png", paths.root / "rewards.rrd"], "annotate"))
+    for method in scale.methods:
+        for seed in scale.policy_seeds:
+            out = paths.policy(method, seed)
+            stages.append(Stage(
+                f"{task}/train-{slug(method.name)}-seed{seed}",
+                venv_command("lerobot-train", f"--dataset.repo_id={repo}", f"--dataset.root={paths.dataset}",
+                             *method.policy_args(), *scale.act_args, f"--policy.device={scale.device}",
+                             "--policy.push_to_hub=false", "--policy.pretrained_backbone_weights=null",
+                             "--policy.temporal_ensemble_coeff=null", "--wandb.enable=false", "--num_workers=0",
+                             f"--steps={scale.train_steps}", f"--batch_size={scale.batch_size}",
+                             f"--log_freq={max(scale.train_steps // 20, 1)}", f"--save_freq={scale.train_steps}",
+                             f"--seed={seed}", f"--output_dir={out}"),
+                [out / "checkpoints" / "last" / "pretrained_model"], "train", clean=[out]))
+            for split, first_seed, n in (("val", VALIDATION_SEED_START, scale.val_episodes),
+                                         ("test", TEST_SEED_START, scale.eval_episodes)):
+                if n == 0:
+                    continue
+                ev = paths.evaluation(method, seed, split)
+                stages.append(Stage(
+                    f"{task}/eval-{split}-{slug(method.name)}-seed{seed}",
+                    eval_command(out / "checkpoints" / "last" / "pretrained_model", task, n, first_seed, ev,
+                                 device=scale.device, image_size=scale.image_size,
+                                 episode_length=scale.episode_length),
+                    [ev / "eval_info.json"], "eval", clean=[ev]))
+    return stages
+
+
+def training_curve(log_file: Path) -> list[tuple[int, float]]:
+    """(step, loss) pairs from a lerobot-train log (its ``step:1K ... loss:0.123`` lines)."""
+    curve = []
+    units = {"K": 1e3, "M": 1e6, "B": 1e9}
+    for m in re.finditer(r"step:(\d+(?:\.\d+)?)([KMB]?)\s.*?\bloss:([0-9.eE+-]+)", log_file.read_text(errors="replace")):
+        curve.append((int(float(m.group(1)) * units.get(m.group(2), 1)), float(m.group(3))))
+    return curve
+
+
+def _eval_result(path: Path, first_seed: int, n_episodes: int) -> dict | None:
+    from progressor_lerobot.evaluation import parse_eval_info
+
+    info = path / "eval_info.json"
+    if n_episodes == 0 or not info.exists():
+        return None
+    return parse_eval_info(json.loads(info.read_text()), seed=first_seed, n_episodes=n_episodes)
+
+
+def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner) -> dict:
+    quality_file = paths.root / "reward_quality.json"
+    methods = {}
+    for method in scale.methods:
+        runs = []
+        for seed in scale.policy_seeds:
+            name = f"{task}/train-{slug(method.name)}-seed{seed}"
+            log = runner.log_dir / f"{name}.log"
+            runs.append({
+                "seed": seed,
+                "test": _eval_result(paths.evaluation(method, seed, "test"), TEST_SEED_START, scale.eval_episodes),
+                "val": _eval_result(paths.evaluation(method, seed, "val"), VALIDATION_SEED_START, scale.val_episodes),
+                "loss_curve": training_curve(log) if log.exists() else [],
+            })
+        methods[method.name] = runs
+    return {
+        "task": task,
+        "reward_quality": json.loads(quality_file.read_text())["annotators"] if quality_file.exists() else None,
+        "methods": methods,
+        "plot": str(paths.root / "rewards.png"),
+        "recording": str(paths.root / "rewards.rrd"),
+    }
+
+
+def _rate(runs: list[dict], split: str) -> str:
+    rates = [r[split]["success_rate"] for r in runs if r.get(split)]
+    if not rates:
+        return "n/a"
+    n = sum(r[split]["n_episodes"] for r in runs if r.get(split))
+    mean = sum(rates) / len(rates)
+    spread = f" [{min(rates):.2f}-{max(rates):.2f}]" if len(rates) > 1 else ""
+    return f"{mean:.2f}{spread} (n={n})"
+
+
+def versions() -> dict:
+    import lerobot
+    import torch
+
+    try:
+        commit = subprocess.run(["git", "-C", str(PROJECT_ROOT), "rev-parse", "HEAD"], capture_output=True,
+                                text=True).stdout.strip()
+    except OSError:
+        commit = ""
+    return {"progressor_lerobot": __version__, "git_commit": commit, "python": platform.python_version(),
+            "torch": torch.__version__, "lerobot": getattr(lerobot, "__version__", "?"),
+            "machine": f"{platform.machine()}, {platform.processor() or ''} {__import__('os').cpu_count()} cores".strip()}
+
+
+def results_markdown(run: dict) -> str:
+    scale = run["scale"]
+    lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", "",
+             f"Tasks: {', '.join(t['task'] for t in run['tasks'])}. Dataset per task: {scale['n_correct']} correct + "
+             f"{scale['n_failed']} failed demonstrations, {scale['episode_length']} steps, {scale['image_size']} px. "
+             f"Reward models pretrained on {scale['corpus_episodes']} separate expert demonstrations of the task "
+             f"(corpus `task-experts`). Policies: {scale['train_steps']} steps, batch {scale['batch_size']}, "
+             f"seeds {list(scale['policy_seeds'])}.", "",
+             f"Seeds: demonstrations use recorder seed {DATA_SEED} (dataset) and {CORPUS_SEED} (corpus); rollouts use "
+             f"lerobot-eval seeds {VALIDATION_SEED_START}.. (validation, the only ones used for choices) and "
+             f"{TEST_SEED_START}.. (test, reported); the env plugin offsets them by 2**32 so they never coincide "
+             "with a demonstration.", ""]
+    lines += ["## Success rate (test rollouts)", "",
+              "| task | " + " | ".join(m["name"] for m in scale["methods"]) + " |",
+              "|---|" + "---|" * len(scale["methods"])]
+    for t in run["tasks"]:
+        lines.append(f"| {t['task']} | " + " | ".join(_rate(t["methods"][m["name"]], "test") for m in scale["methods"]) + " |")
+    if scale["val_episodes"]:
+        lines += ["", "Validation rollouts (seeds 0..):", "",
+                  "| task | " + " | ".join(m["name"] for m in scale["methods"]) + " |",
+                  "|---|" + "---|" * len(scale["methods"])]
+        for t in run["tasks"]:
+            lines.append(f"| {t['task']} | " + " | ".join(_rate(t["methods"][m["name"]], "val") for m in scale["methods"]) + " |")
+    lines += ["", "## Reward quality", ""]
+    for t in run["tasks"]:
+        lines += [f"### {t['task']}", "", "| annotator | AUROC mean | AUROC last quarter | Spearman (correct) | "
+                  "contrast at omega=0.1 | omega for contrast 2 | correct | failed |", "|---|---|---|---|---|---|---|---|"]
+        for q in t["reward_quality"] or []:
+            w2 = "impossible" if q["omega_for_contrast_2"] is None else f"{q['omega_for_contrast_2']:.3f}"
+            sp = "n/a" if q["spearman_correct"] is None else f"{q['spearman_correct']:.3f}"
+            lines.append(f"| {q['annotator']} | {q['auroc_mean']:.3f} | {q['auroc_last_quarter']:.3f} | {sp} | "
+                         f"{q['contrast_at_paper_omega']:.4f} | {w2} | {q['n_correct']} | {q['n_failed']} |")
+        lines += ["", f"![{t['task']} rewards]({Path(t['plot']).relative_to(run['dir'])})", ""]
+    lines += ["## Training loss (first -> last logged value)", "", "| task | method | seed | first | last |",
+              "|---|---|---|---|---|"]
+    for t in run["tasks"]:
+        for name, runs in t["methods"].items():
+            for r in runs:
+                c = r["loss_curve"]
+                if c:
+                    lines.append(f"| {t['task']} | {name} | {r['seed']} | {c[0][1]:.3f} (step {c[0][0]}) | "
+                                 f"{c[-1][1]:.3f} (step {c[-1][0]}) |")
+    lines += ["", "## Wall-clock per stage kind (seconds, this run's stages; cached ones show their original time)", "",
+              "| stage | seconds |", "|---|---|"]
+    totals: dict[str, float] = {}
+    for s in run["stages"]:
+        totals[s["group"]] = totals.get(s["group"], 0.0) + s["seconds"]
+    lines += [f"| {g} | {v:.0f} |" for g, v in totals.items()]
+    lines += ["", "## Versions", "", "```", json.dumps(run["versions"], indent=2), "```", "",
+              "## Commands", "", "```"] + [s["command"] for s in run["stages"]] + ["```", ""]
+    return "\n".join(lines)
+
+
+def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str) -> dict:
+    """Run (or resume) every stage of every task; write results.md and results.json into ``out_dir``."""
+    unknown = [t for t in tasks if t not in TASKS]
+    if unknown:
+        raise ValueError(f"unknown tasks {unknown}; expected some of {list(TASKS)}")
+    out_dir = Path(out_dir).absolute()
+    runner = StageRunner(out_dir)
+    started = time.time()
+    task_results = []
+    for task in tasks:
+        paths = TaskPaths(out_dir / slug(task))
+        runner.reset_chain()
+        for stage in task_stages(task, scale, paths):
+            runner.run(stage)
+        task_results.append(collect_task(task, scale, paths, runner))
+    run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "tasks": task_results,
+           "stages": runner.summary(), "versions": versions(), "wall_s": time.time() - started,
+           "argv": sys.argv}
+    (out_dir / "results.json").write_text(json.dumps(run, indent=2, default=str))
+    (out_dir / "results.md").write_text(results_markdown(run))
+    return run

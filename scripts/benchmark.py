@@ -1,0 +1,62 @@
+#!/usr/bin/env python
+"""Reproduce the paper's study on the sim stand-ins, or print the performance table.
+
+Examples:
+    python scripts/benchmark.py --tasks drawer-open --scale smoke            # the README's main job
+    python scripts/benchmark.py --tasks drawer-open,drawer-close,push-block,pick-place --scale cpu
+    python scripts/benchmark.py --perf                                       # ratios of benchmarks/*.py
+
+For each task: record the dataset and a separate expert corpus, pretrain Progressor, R3M and VIP on
+the corpus, annotate the dataset with all three, evaluate and plot the rewards, train vanilla ACT
+and RWR-ACT per annotator with identical seeds and settings, roll every policy out with the stock
+lerobot-eval, and write results.md / results.json. Every stage is one command (listed in
+results.md), cached: rerunning the same command resumes where an interrupted run stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from progressor_lerobot.benchmark import SCALES, TASKS, run_benchmark
+from progressor_lerobot.paths import PROJECT_ROOT
+from progressor_lerobot.perf import run_perf_table
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default="drawer-open",
+                        help=f"comma-separated tasks, from {', '.join(TASKS)} (default: drawer-open)")
+    parser.add_argument("--scale", default="smoke", choices=sorted(SCALES),
+                        help="tiny: every stage in minutes (CI); smoke: one task, ~15 min on a CPU (main job); "
+                             "cpu: the study on 2 CPU cores in hours; paper: the paper's hyper-parameters (GPU)")
+    parser.add_argument("--corpus", default="task-experts", choices=["task-experts"],
+                        help="what the reward models are pretrained on: separate expert demonstrations of the "
+                             "same task (the paper's sim setting); never the evaluated dataset")
+    parser.add_argument("--run-name", default=None, help="name of the run folder (default: the scale)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run folder (default: runs/<run-name>; results/<run-name> for --scale cpu/paper)")
+    parser.add_argument("--perf", action="store_true",
+                        help="instead of the study, run the benchmarks/ scripts and print one table of ratios")
+    args = parser.parse_args(argv)
+
+    if args.perf:
+        print(run_perf_table())
+        return 0
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    bad = [t for t in tasks if t not in TASKS]
+    if bad:
+        parser.error(f"unknown task(s) {bad}; choose from {', '.join(TASKS)}")
+    name = args.run_name or args.scale
+    out = args.out or PROJECT_ROOT / ("results" if args.scale in ("cpu", "paper") else "runs") / name
+    run = run_benchmark(tasks, SCALES[args.scale], out, name)
+    print(f"\nresults: {out / 'results.md'}")
+    for t in run["tasks"]:
+        print(f"{t['task']}: reward plot {t['plot']}\n{' ' * len(t['task'])}  Rerun recording {t['recording']} "
+              f"(open with: rerun {t['recording']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

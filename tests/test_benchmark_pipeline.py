@@ -1,0 +1,75 @@
+"""The benchmark pipeline end to end at the `tiny` scale: every stage through the real commands."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from progressor_lerobot.benchmark import SCALES, training_curve
+from progressor_lerobot.perf import parse_ratio
+from progressor_lerobot.stages import Stage, StageFailed, StageRunner
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_parse_ratio_and_training_curve(tmp_path):
+    assert parse_ratio("frames/s 10\nratio: 0.953\n") == pytest.approx(0.953)
+    assert parse_ratio("ratio (rwr/act) = 1.0031") == pytest.approx(1.0031)
+    assert parse_ratio("no number here") is None
+    log = tmp_path / "train.log"
+    log.write_text("INFO step:200 smpl:3K ep:10 epch:0.5 loss:1.250 grdn:3.1 lr:1.0e-04\n"
+                   "INFO step:1K smpl:16K ep:50 epch:2.5 loss:0.310 grdn:1.0 lr:1.0e-04\n")
+    assert training_curve(log) == [(200, 1.25), (1000, 0.31)]
+
+
+def test_stage_cache_and_chain(tmp_path):
+    out = tmp_path / "a.txt"
+    runner = StageRunner(tmp_path / "run", echo=False)
+    first = Stage("t/a", [sys.executable, "-c", f"open({str(out)!r}, 'w').write('x')"], [out])
+    second = Stage("t/b", [sys.executable, "-c", "print('hi')"], [])
+    assert not runner.run(first).cached and not runner.run(second).cached
+    runner = StageRunner(tmp_path / "run", echo=False)
+    assert runner.run(first).cached and runner.run(second).cached
+    # a changed command reruns its stage and every later stage of the chain
+    changed = Stage("t/a", [*first.argv, "#v2"], [out])
+    runner = StageRunner(tmp_path / "run", echo=False)
+    assert not runner.run(changed).cached and not runner.run(second).cached
+    failing = Stage("t/c", [sys.executable, "-c", "import sys; print('broken input'); sys.exit(3)"], [])
+    with pytest.raises(StageFailed, match="exit 3") as err:
+        runner.run(failing)
+    assert "broken input" in str(err.value)
+
+
+@pytest.mark.slow
+def test_tiny_benchmark_end_to_end(tmp_path):
+    out = tmp_path / "bench"
+    cmd = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--scale", "tiny", "--tasks", "drawer-open",
+           "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "results:" in proc.stdout
+    run = json.loads((out / "results.json").read_text())
+    task = run["tasks"][0]
+    assert task["task"] == "drawer-open"
+    assert {q["annotator"] for q in task["reward_quality"]} == {"progressor", "r3m", "vip"}
+    scale = SCALES["tiny"]
+    for method in scale.methods:
+        (result,) = task["methods"][method.name]
+        assert result["test"]["n_episodes"] == scale.eval_episodes
+        assert 0.0 <= result["test"]["success_rate"] <= 1.0
+        assert len(result["loss_curve"]) == scale.train_steps
+    assert (out / "drawer_open" / "rewards.png").stat().st_size > 10_000
+    assert (out / "drawer_open" / "rewards.rrd").stat().st_size > 1_000
+    md = (out / "results.md").read_text()
+    assert "## Success rate" in md and "Progressor-RWR-ACT" in md and "lerobot-eval" in md
+    # every stage is cached now: a rerun does no work
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "[run]" not in proc.stdout and proc.stdout.count("[cached]") == len(run["stages"])
+
+
+def test_unknown_task_is_refused(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--tasks", "open-door",
+                           "--out", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "unknown task(s) ['open-door']" in proc.stderr and "drawer-open" in proc.stderr
