@@ -3,13 +3,14 @@
 A step is what lerobot-train times as ``update_s`` plus the preprocessor: preprocess the batch,
 forward, backward, gradient clipping, AdamW step. Both policies get the same architecture, the same
 initial weights and the same raw batch. Steps alternate A B B A ... so that drifts of a shared,
-noisy machine hit both alike; the ratio reported is the median over rounds of the two steps' ratio (the ratio of the best steps
-is printed too). Target: ratio <= 1.02. The CPU defaults are a reduced ACT (the weighting's cost does
-not grow with the model, so a smaller model is the harder case); use ACT's own sizes with a GPU.
+noisy machine hit both alike; the ratio reported is the median over rounds of the two steps'
+ratio (the ratio of the best steps is printed too), then the loss code alone is timed with the
+network stubbed out, which isolates the weighting's own cost. Target: ratio <= 1.02. The CPU
+defaults are a reduced ACT (the weighting's cost does not grow with the model, so a smaller model
+is the harder case); use ACT's own sizes with a GPU.
 
     MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/rwr_overhead.py            # CPU, ~1-2 min
-    .venv/bin/python benchmarks/rwr_overhead.py --device cuda --batch-size 64 --image-size 224 \
-        --dim-model 512 --feedforward 3200 --threads 0
+    .venv/bin/python benchmarks/rwr_overhead.py --device cuda --batch-size 64 --image-size 224 --dim-model 512 --feedforward 3200 --threads 0
 """
 
 from __future__ import annotations
@@ -34,14 +35,15 @@ def parse_args() -> argparse.Namespace:
     p.add_argument("--batch-size", type=int, default=8, help="samples per training step (paper: 64; default 8 for CPU)")
     p.add_argument("--image-size", type=int, default=64, help="side of the square camera images, pixels (default 64)")
     p.add_argument("--cameras", type=int, default=2, help="number of camera views (default 2: fixed and wrist)")
-    p.add_argument("--chunk-size", type=int, default=30, help="ACT action chunk length (paper: 30)")
+    p.add_argument("--chunk-size", type=int, default=30, help="ACT action chunk length = n_action_steps (default 30, the paper's)")
     p.add_argument("--dim-model", type=int, default=256, help="ACT transformer width (default 256; ACT's own: 512)")
     p.add_argument("--feedforward", type=int, default=1024, help="ACT feed-forward width (default 1024; ACT's own: 3200)")
-    p.add_argument("--omega", type=float, default=0.1, help="RWR-ACT temperature (paper: 0.1)")
-    p.add_argument("--warmup", type=int, default=2, help="untimed steps of each policy first (default 2)")
-    p.add_argument("--repeats", type=int, default=20, help="timed steps of each policy (default 20)")
+    p.add_argument("--omega", type=float, default=0.1, help="RWR-ACT temperature omega (default 0.1, the paper's)")
+    p.add_argument("--warmup", type=int, default=2, help="untimed warm-up steps of each policy before timing (default 2)")
+    p.add_argument("--repeats", type=int, default=20, help="timed training steps of each policy, alternating A B B A (default 20)")
     p.add_argument("--head-iters", type=int, default=200,
-                   help="iterations per round when timing the loss code alone (default 200)")
+                   help="forward+backward iterations per round (5 rounds) when timing the loss code alone, network "
+                        "stubbed out (default 200)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: steadier timings on a shared machine; 0: torch's default)")
     return p.parse_args()

@@ -106,12 +106,13 @@ SCALES: dict[str, Scale] = {
                    ("--config", "small", "--image-size", "32", "--steps", "100", "--batch-size", "16",
                     "--preload", "32"),
                    _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
-    # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px.
+    # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px
+    # (~0.3 s a step on an idle 2-core machine). Add seeds with --policy-seeds 0,1 where time allows.
     "cpu": Scale("cpu", 20, 20, 200, 64, 10,
                  ("--model", "tiny", "--steps", "2000", "--batch-size", "32", "--preload", "32"),
                  ("--config", "small", "--image-size", "32", "--steps", "1000", "--batch-size", "16",
                   "--preload", "32"),
-                 _SMALL_ACT, 1500, 8, (0, 1), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,)),
+                 _SMALL_ACT, 1000, 8, (0,), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,)),
     # The paper's hyper-parameters (GPU): full ACT, batch 64, lr 1e-5, chunk 30; paper-sized reward models.
     "paper": Scale("paper", 20, 20, 200, 96, 20, ("--config", "paper"), ("--config", "default"),
                    ("--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-5",
@@ -282,7 +283,10 @@ def versions() -> dict:
 
 def results_markdown(run: dict) -> str:
     scale = run["scale"]
-    lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", "",
+    lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", ""]
+    if not run.get("complete"):
+        lines += ["**Incomplete run** (interrupted or a stage failed): tables show what had finished.", ""]
+    lines += [
              f"Tasks: {', '.join(t['task'] for t in run['tasks'])}. Dataset per task: {scale['n_correct']} correct + "
              f"{scale['n_failed']} failed demonstrations, {scale['episode_length']} steps, {scale['image_size']} px. "
              f"Reward models pretrained on {scale['corpus_episodes']} separate expert demonstrations of the task "
@@ -341,16 +345,24 @@ def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str) -> d
     out_dir = Path(out_dir).absolute()
     runner = StageRunner(out_dir)
     started = time.time()
-    task_results = []
-    for task in tasks:
-        paths = TaskPaths(out_dir / slug(task))
-        runner.reset_chain()
-        for stage in task_stages(task, scale, paths):
-            runner.run(stage)
-        task_results.append(collect_task(task, scale, paths, runner))
-    run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "tasks": task_results,
-           "stages": runner.summary(), "versions": versions(), "wall_s": time.time() - started,
-           "argv": sys.argv}
-    (out_dir / "results.json").write_text(json.dumps(run, indent=2, default=str))
-    (out_dir / "results.md").write_text(results_markdown(run))
+    task_results: list[dict] = []
+    run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "tasks": task_results, "argv": sys.argv}
+    try:
+        for task in tasks:
+            paths = TaskPaths(out_dir / slug(task))
+            runner.reset_chain()
+            try:
+                for stage in task_stages(task, scale, paths):
+                    runner.run(stage)
+            finally:
+                # Also after an interruption: what finished is reported (missing parts show as n/a).
+                task_results.append(collect_task(task, scale, paths, runner))
+        run["complete"] = True
+    except BaseException:
+        run["complete"] = False
+        raise
+    finally:
+        run.update(stages=runner.summary(), versions=versions(), wall_s=time.time() - started)
+        (out_dir / "results.json").write_text(json.dumps(run, indent=2, default=str))
+        (out_dir / "results.md").write_text(results_markdown(run))
     return run

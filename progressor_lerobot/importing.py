@@ -409,13 +409,18 @@ def import_episodes(
     )
 
 
-def default_root(repo: str) -> tuple[str, Path, str | None]:
-    """(repo_id, root, task) for ``--repo``: a recipe's when it names one (by name or repo id), else LeRobot's default."""
+def find_recipe(repo: str):
+    """The recipe in ``datasets/`` that ``repo`` names (by recipe name or repo id), else None."""
     from progressor_lerobot.recipes import list_recipes
 
-    for recipe in list_recipes().values():
-        if repo in (recipe.name, recipe.repo_id):
-            return recipe.repo_id, recipe.dataset_root(), recipe.task
+    return next((r for r in list_recipes().values() if repo in (r.name, r.repo_id)), None)
+
+
+def default_root(repo: str) -> tuple[str, Path, str | None]:
+    """(repo_id, root, task) for ``--repo``: a recipe's when it names one (by name or repo id), else LeRobot's default."""
+    recipe = find_recipe(repo)
+    if recipe is not None:
+        return recipe.repo_id, recipe.dataset_root(), recipe.task
     from lerobot.utils.constants import HF_LEROBOT_HOME
 
     return repo, Path(HF_LEROBOT_HOME) / repo, None

@@ -20,6 +20,13 @@ BENCHMARKS = {
     "rwr_overhead.py": ("RWR-ACT step time : ACT step time", "<= 1.02"),
     "pretrain_throughput.py": ("loader triplets/s : training-step triplets/s", ">= 1.5"),
 }
+# Paper-sized settings for a GPU run (each script's defaults are CPU-sized).
+GPU_ARGS = {
+    "annotation_throughput.py": ["--device", "cuda", "--variant", "epic", "--image-size", "224", "--batch-size", "128"],
+    "rwr_overhead.py": ["--device", "cuda", "--batch-size", "64", "--image-size", "96", "--dim-model", "512",
+                        "--feedforward", "3200"],
+    "pretrain_throughput.py": ["--device", "cuda", "--model", "epic", "--batch-size", "128", "--num-workers", "8"],
+}
 _RATIO = re.compile(r"ratio[^0-9-]*(-?\d+(?:\.\d+)?)", re.IGNORECASE)
 
 

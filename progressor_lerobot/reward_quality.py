@@ -77,8 +77,35 @@ def annotator_names(columns: Sequence[str]) -> list[str]:
     return names
 
 
-def annotate_command(repo: str | None) -> str:
-    return f"python scripts/annotate_rewards.py --repo {repo or '<repo>'}"
+def dataset_args(repo: str | None, root: str | Path | None = None) -> str:
+    """``--repo R`` of a suggested command; plus ``--root DIR`` for a dataset id (a recipe knows its root)."""
+    args = f"--repo {repo or '<repo>'}"
+    if root is not None and (repo is None or "/" in repo):
+        args += f" --root {root}"
+    return args
+
+
+def annotate_command(repo: str | None, root: str | Path | None = None) -> str:
+    return f"python scripts/annotate_rewards.py {dataset_args(repo, root)}"
+
+
+BUILTIN_ANNOTATORS = ("progressor", "r3m", "vip")
+
+
+def comma_list(text: str | None) -> list[str] | None:
+    """``"a, b,"`` -> ``["a", "b"]``; None stays None."""
+    return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
+
+
+def add_dataset_arguments(parser, verb: str) -> None:
+    """``--repo``, ``--root`` and ``--annotators`` (a list, or None for every ``reward.*`` column) of the reward CLIs."""
+    parser.add_argument("--repo", required=True,
+                        help="recipe name from datasets/*.yaml (e.g. sim_drawer_open) or a LeRobot repo id")
+    parser.add_argument("--root", default=None,
+                        help="dataset folder (default: the recipe's root, else $HF_LEROBOT_HOME/<repo>)")
+    parser.add_argument("--annotators", default=None, type=comma_list,
+                        help=f"comma-separated annotators to {verb}, e.g. progressor,r3m,vip: the part after "
+                             "'reward.' of a column (default: every reward.* column)")
 
 
 def _per_frame(values: np.ndarray, name: str) -> np.ndarray:
@@ -103,7 +130,7 @@ def load_rewards(root: str | Path, annotators: Sequence[str] | None = None, *, r
     available = annotator_names(present)
     if not available:
         raise RewardDataError(
-            f"dataset {root} has no reward.* columns. Annotate it first, e.g. `{annotate_command(repo)}` "
+            f"dataset {root} has no reward.* columns. Annotate it first, e.g. `{annotate_command(repo, root)}` "
             "(add --model r3m or --model vip for the baselines)."
         )
     if annotators is None:
@@ -112,7 +139,9 @@ def load_rewards(root: str | Path, annotators: Sequence[str] | None = None, *, r
     if missing:
         raise RewardDataError(
             f"no reward column for annotator(s) {missing} in {root}; it has {available} "
-            f"(columns {present}). Make one with `{annotate_command(repo)} --model {missing[0]}`."
+            f"(columns {present}). Make one with `{annotate_command(repo, root)} "
+            + (f"--model {missing[0]}`." if missing[0] in BUILTIN_ANNOTATORS
+               else f"--model MODEL --column {REWARD_PREFIX}{missing[0]}`.")
         )
     wanted = []
     for a in annotators:
@@ -231,13 +260,14 @@ def _check_labels(data: DatasetRewards, repo: str | None) -> tuple[list[EpisodeR
     if any(ep.success is None for ep in data.episodes):
         raise RewardDataError(
             f"dataset {data.root} has no {SUCCESS_KEY} column, so correct and failed episodes cannot be told apart. "
-            f"Label it with `python scripts/label_episodes.py --repo {repo or '<repo>'} --failed LIST`."
+            f"Label it with `python scripts/label_episodes.py {dataset_args(repo, data.root)} --failed LIST`."
         )
     correct, failed = data.of_kind(True), data.of_kind(False)
     if not correct or not failed:
         raise RewardDataError(
             f"dataset {data.root} has {len(correct)} correct and {len(failed)} failed episodes "
-            f"({SUCCESS_KEY}); these measures compare the two, so it needs at least one of each."
+            f"({SUCCESS_KEY}); these measures compare the two, so it needs at least one of each "
+            f"(relabel with `python scripts/label_episodes.py {dataset_args(repo, data.root)} --failed LIST`)."
         )
     return correct, failed
 

@@ -39,8 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None,
                    help="progressor: an official release .pth, a directory / hub id saved by this project, or an "
                         "output folder of scripts/pretrain_progressor.py (default: $PROGRESSOR_CHECKPOINT, then "
-                        "outputs/progressor/model, then runs/progressor/model); r3m / vip (required): the authors' "
-                        "model.pt or a folder written by scripts/pretrain_baseline.py")
+                        "outputs/progressor/model, then runs/progressor/model, then the newest "
+                        "runs|results/*/*/reward_models/progressor/model that `make demo` / scripts/benchmark.py "
+                        "trained); r3m / vip (required): the authors' model.pt or a folder written by "
+                        "scripts/pretrain_baseline.py")
     p.add_argument("--camera", default=None,
                    help="camera fed to the model, e.g. observation.images.fixed or fixed (default: the recipe's, "
                         "else observation.images.fixed)")
@@ -70,32 +72,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--push-to-hub", action="store_true",
                    help="push the annotated dataset to the Hugging Face Hub (as --output-repo, else --repo's id)")
     p.add_argument("--rerun", nargs="?", const=DEFAULT_RRD, default=None, metavar="FILE.rrd",
-                   help="also log every annotated episode (frames and reward curves) to a rerun recording, "
-                        f"FILE.rrd (default with no value: {DEFAULT_RRD}); open it with `rerun FILE.rrd`")
+                   help="also log every annotated episode (the camera's frames beside the reward curves, as "
+                        "scripts/plot_rewards.py does) and, at the end, the correct-vs-failed summary to a rerun "
+                        f"recording FILE.rrd (default with no value: ./{DEFAULT_RRD}); open it with `rerun FILE.rrd`")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
 
-def rerun_hook(path: str):
-    """The per-episode callback of ``--rerun``: ``rerun_plots.log_annotation`` into a recording at ``path``."""
-    if importlib.util.find_spec(RERUN_MODULE) is None:
-        raise ImportError(f"--rerun needs the module {RERUN_MODULE}, which is not installed in this checkout")
-    if not path.endswith(".rrd"):
-        raise ValueError(f"--rerun expects a file ending in .rrd, got {path}")
-    import uuid
+class RerunLogger:
+    """The per-episode callback of ``--rerun``: ``rerun_plots.log_annotation`` into a recording at ``path``.
 
-    import rerun as rr
+    :meth:`finish`, after the run, adds the correct-vs-failed summary tab, so the recording has the
+    layout ``plot_rewards.py`` writes (for this run's annotator and camera).
+    """
 
-    log_annotation = importlib.import_module(RERUN_MODULE).log_annotation
-    rec = rr.RecordingStream("progressor_lerobot.annotate_rewards", recording_id=uuid.uuid4())
-    rec.set_sinks(rr.FileSink(path))
+    def __init__(self, path: str):
+        if importlib.util.find_spec(RERUN_MODULE) is None:
+            raise ImportError(f"--rerun needs the module {RERUN_MODULE}, which is not installed in this checkout")
+        if not path.endswith(".rrd"):
+            raise ValueError(f"--rerun expects a file ending in .rrd, got {path}")
+        import uuid
 
-    def hook(episode) -> None:
-        log_annotation(rec, episode.episode_index, episode.success, {episode.camera: episode.frames()},
-                       episode.rewards, fps=episode.fps)
-        rec.flush()
+        import rerun as rr
 
-    return hook
+        self.plots = importlib.import_module(RERUN_MODULE)
+        self.rec = rr.RecordingStream("progressor_lerobot.annotate_rewards", recording_id=uuid.uuid4())
+        self.rec.set_sinks(rr.FileSink(path))
+        self.episodes, self.root, self.fps = [], None, None
+
+    def __call__(self, episode) -> None:
+        self.plots.log_annotation(self.rec, episode.episode_index, episode.success, {episode.camera: episode.frames()},
+                                  episode.rewards, fps=episode.fps)
+        self.episodes.append(self.plots.annotation_episode(episode.episode_index, episode.success, episode.rewards))
+        self.root, self.fps = episode.root, episode.fps
+        self.rec.flush()
+
+    def finish(self) -> None:
+        self.plots.log_annotation_summary(self.rec, self.root, self.episodes, fps=self.fps)
+        self.rec.flush()
+        self.rec.disconnect()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -107,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     from progressor_lerobot.recipes import RecipeError
 
     try:
-        on_episode = rerun_hook(args.rerun) if args.rerun else None
+        on_episode = RerunLogger(args.rerun) if args.rerun else None
     except (ImportError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -130,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted: the dataset is as it was, unless the final atomic write had already finished.",
               file=sys.stderr)
         return 130
+    if on_episode is not None:
+        on_episode.finish()
     print(summary.format())
     if args.rerun:
         print(f"rerun recording: {args.rerun} (open it with `rerun {args.rerun}`)")

@@ -16,12 +16,13 @@ results.md), cached: rerunning the same command resumes where an interrupted run
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
 from progressor_lerobot.benchmark import SCALES, TASKS, run_benchmark
 from progressor_lerobot.paths import PROJECT_ROOT
-from progressor_lerobot.perf import run_perf_table
+from progressor_lerobot.perf import GPU_ARGS, run_perf_table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,20 +38,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--run-name", default=None, help="name of the run folder (default: the scale)")
     parser.add_argument("--out", type=Path, default=None,
                         help="run folder (default: runs/<run-name>; results/<run-name> for --scale cpu/paper)")
+    parser.add_argument("--policy-seeds", default=None,
+                        help="comma-separated training seeds of every policy, e.g. 0,1 (default: the scale's)")
+    parser.add_argument("--train-steps", type=int, default=None,
+                        help="lerobot-train steps of every policy (default: the scale's)")
     parser.add_argument("--perf", action="store_true",
                         help="instead of the study, run the benchmarks/ scripts and print one table of ratios")
+    parser.add_argument("--perf-gpu", action="store_true",
+                        help="with --perf: paper-sized settings on CUDA instead of each script's CPU defaults")
     args = parser.parse_args(argv)
 
     if args.perf:
-        print(run_perf_table())
+        print(run_perf_table(GPU_ARGS if args.perf_gpu else None))
         return 0
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
     bad = [t for t in tasks if t not in TASKS]
     if bad:
         parser.error(f"unknown task(s) {bad}; choose from {', '.join(TASKS)}")
+    scale = SCALES[args.scale]
+    if args.policy_seeds:
+        scale = dataclasses.replace(scale, policy_seeds=tuple(int(x) for x in args.policy_seeds.split(",")))
+    if args.train_steps:
+        scale = dataclasses.replace(scale, train_steps=args.train_steps)
     name = args.run_name or args.scale
     out = args.out or PROJECT_ROOT / ("results" if args.scale in ("cpu", "paper") else "runs") / name
-    run = run_benchmark(tasks, SCALES[args.scale], out, name)
+    run = run_benchmark(tasks, scale, out, name)
     print(f"\nresults: {out / 'results.md'}")
     for t in run["tasks"]:
         print(f"{t['task']}: reward plot {t['plot']}\n{' ' * len(t['task'])}  Rerun recording {t['recording']} "

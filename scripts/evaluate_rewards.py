@@ -25,28 +25,41 @@ import json
 import sys
 
 from progressor_lerobot.recipes import RecipeError, resolve_dataset
-from progressor_lerobot.reward_quality import PAPER_OMEGA, RewardDataError, as_json, evaluate_rewards, markdown_table
+from progressor_lerobot.reward_quality import (
+    PAPER_OMEGA,
+    RewardDataError,
+    add_dataset_arguments,
+    as_json,
+    evaluate_rewards,
+    markdown_table,
+)
+
+
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"--omega expects a positive number (RWR weights are exp(omega * r)); got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repo", required=True,
-                   help="recipe name from datasets/*.yaml (e.g. sim_drawer_open) or a LeRobot repo id")
-    p.add_argument("--root", default=None, help="dataset folder (default: the recipe's root, else $HF_LEROBOT_HOME/<repo>)")
-    p.add_argument("--annotators", default=None,
-                   help="comma-separated annotators to evaluate, e.g. progressor,vip (default: every reward.* column)")
-    p.add_argument("--omega", type=float, default=PAPER_OMEGA,
+    add_dataset_arguments(p, "evaluate")
+    p.add_argument("--omega", type=positive_float, default=PAPER_OMEGA,
                    help=f"RWR temperature at which the weight contrast is reported (default: the paper's {PAPER_OMEGA})")
-    p.add_argument("--json", action="store_true", help="print a JSON list (one object per annotator) instead of markdown")
+    p.add_argument("--json", action="store_true", help="print JSON instead of markdown: {dataset, omega, annotators: [one object of measures "
+                        "per annotator]}")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    annotators = None if args.annotators is None else [a.strip() for a in args.annotators.split(",") if a.strip()]
     try:
         recipe = resolve_dataset(args.repo, args.root)
-        results = evaluate_rewards(recipe.dataset_root(), annotators, repo=args.repo, omega=args.omega)
+        results = evaluate_rewards(recipe.dataset_root(), args.annotators, repo=args.repo, omega=args.omega)
     except (RecipeError, RewardDataError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

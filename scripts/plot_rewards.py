@@ -26,11 +26,7 @@ import uuid
 from pathlib import Path
 
 from progressor_lerobot.recipes import RecipeError, resolve_dataset
-from progressor_lerobot.reward_quality import RewardDataError, load_rewards
-
-
-def _csv(text: str | None) -> list[str] | None:
-    return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
+from progressor_lerobot.reward_quality import RewardDataError, add_dataset_arguments, comma_list, load_rewards
 
 
 def parse_episodes(text: str | None) -> list[int] | None:
@@ -38,7 +34,7 @@ def parse_episodes(text: str | None) -> list[int] | None:
     if text is None:
         return None
     out: set[int] = set()
-    for item in _csv(text):
+    for item in comma_list(text):
         try:
             if "-" in item:
                 a, b = (int(x) for x in item.split("-", 1))
@@ -72,14 +68,11 @@ def parse_quality(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repo", required=True,
-                   help="recipe name from datasets/*.yaml (e.g. sim_drawer_open) or a LeRobot repo id")
-    p.add_argument("--root", default=None, help="dataset folder (default: the recipe's root, else $HF_LEROBOT_HOME/<repo>)")
-    p.add_argument("--annotators", default=None,
-                   help="comma-separated annotators to plot, e.g. progressor,r3m,vip (default: every reward.* column)")
+    add_dataset_arguments(p, "plot")
     p.add_argument("--episodes", default=None, type=parse_episodes,
                    help="episodes that get a tab, e.g. 0,3,5 or 0-9 (default: all); the summary uses every episode")
-    p.add_argument("--save", metavar="FILE.rrd", default=None, help="write the recording to this .rrd file")
+    p.add_argument("--save", metavar="FILE.rrd", default=None, help="write the recording to this .rrd file (default: rewards_<repo>.rrd in the current "
+                        "folder; a temporary file with --spawn/--serve; none with --png alone)")
     p.add_argument("--spawn", action="store_true",
                    help="open the native Rerun viewer on the recording (without --save it goes to a temporary file)")
     p.add_argument("--serve", action="store_true",
@@ -111,12 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         recipe = resolve_dataset(args.repo, args.root)
         root = recipe.dataset_root()
-        annotators = _csv(args.annotators)
+        annotators = args.annotators
         summary = load_rewards(root, annotators, repo=args.repo)
         shown = summary if args.episodes is None else load_rewards(root, annotators, repo=args.repo, episodes=args.episodes)
         from progressor_lerobot.viz.rerun_plots import resolve_cameras
 
-        cams = _csv(args.camera)
+        cams = comma_list(args.camera)
         cameras = [] if cams == ["none"] else resolve_cameras(root, cams)
     except (RecipeError, RewardDataError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

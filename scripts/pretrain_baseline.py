@@ -27,6 +27,7 @@ import logging
 import sys
 
 from progressor_lerobot.training.baselines import METHODS, BaselineTrainConfig, train_baseline
+from progressor_lerobot.training.checkpoint import check_output_dir
 from progressor_lerobot.training.corpora import CorpusError, add_corpus_args, corpus_from_args
 
 # Flags that override a field of the chosen --config preset when given.
@@ -39,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", required=True, choices=METHODS,
                    help="which objective to train: r3m (time-contrastive + L1/L2) or vip (value-implicit)")
     add_corpus_args(p)
+    add_corpus_args(p, prefix="held-out-", required=False)
     p.add_argument("--output-dir", required=True,
                    help="folder for checkpoints/, metrics.jsonl and the final model/; refused if it already holds "
                         "checkpoints, unless --resume")
@@ -61,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="turn off the random resized crop (scale 0.2-1) shared by the frames of a clip")
     g.add_argument("--num-workers", type=int, help="DataLoader workers decoding frames (0: in the main process)")
     g.add_argument("--held-out-fraction", type=float,
-                   help="fraction of the videos kept out of training for evaluation (distance-to-goal Spearman)")
+                   help="fraction of the videos kept out of training for evaluation (distance-to-goal Spearman; "
+                        "ignored with --held-out-corpus)")
     g.add_argument("--log-every", type=int, help="steps between log lines / metrics.jsonl records")
     g.add_argument("--eval-every", type=int, help="steps between held-out evaluations")
     g.add_argument("--save-every", type=int, help="steps between checkpoints")
@@ -82,8 +85,10 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         config = config_from_args(args)
+        check_output_dir(args.output_dir, args.resume)  # before the (possibly long) corpus loading
         videos = corpus_from_args(args)
-    except (CorpusError, ValueError) as err:
+        held_out = corpus_from_args(args, prefix="held-out-") if args.held_out_corpus else None
+    except (CorpusError, FileExistsError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     accelerator = None
@@ -93,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         accelerator = Accelerator(cpu=args.device == "cpu")
     logging.getLogger(__name__).info("config: %s", dataclasses.asdict(config))
     try:
-        result = train_baseline(videos, config, args.output_dir, resume=args.resume, accelerator=accelerator)
+        result = train_baseline(videos, config, args.output_dir, resume=args.resume, held_out=held_out,
+                                accelerator=accelerator)
     except (FileExistsError, FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

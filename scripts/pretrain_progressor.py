@@ -37,8 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="network preset (default: the --config's): epic = ResNet34 224 px, metaworld = ResNet18 84 px "
                         "with a 3x3 stem, small = ResNet18 64 px, tiny = small CNN 32 px (tests)")
     p.add_argument("--init-from", default=None,
-                   help="start from these weights instead of random: a save_pretrained folder, a Hub id, or an "
-                        "authors' release .pth (the network then comes from that file)")
+                   help="start from these weights instead of random: a save_pretrained or pretraining run folder, "
+                        "a Hub id, or an authors' release .pth (the network then comes from that file)")
     p.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --output-dir")
     p.add_argument("--steps", type=int, default=None, help="total training iterations (paper: 30000)")
     p.add_argument("--batch-size", type=int, default=None,
@@ -91,7 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.push_to_hub:
         from progressor_lerobot.models.progressor import Progressor
 
-        Progressor.from_pretrained(final).push_to_hub(args.push_to_hub)
+        try:
+            Progressor.from_pretrained(final).push_to_hub(args.push_to_hub)
+        except Exception as err:  # noqa: BLE001 - offline, no token, no rights: the model is saved anyway
+            print(f"error: could not push {final} to the Hub repo {args.push_to_hub} ({type(err).__name__}: {err}); "
+                  f"the model is saved locally, push it later with Progressor.from_pretrained('{final}')"
+                  f".push_to_hub('{args.push_to_hub}')", file=sys.stderr)
+            return 1
         print(f"pushed to https://huggingface.co/{args.push_to_hub}")
     return 0
 

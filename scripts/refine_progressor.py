@@ -31,7 +31,8 @@ from progressor_lerobot.training.refine import GOAL_SOURCES, SIGMA_SOURCES, Refi
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pretrained", required=True,
-                   help="the model to refine: OUTPUT_DIR/model of a pretraining run, a Hub id, or a release .pth")
+                   help="the model to refine: a pretraining run folder (OUTPUT_DIR, or its model/ or a "
+                        "checkpoints/step_* inside), a save_pretrained folder, a Hub id, or an authors' release .pth")
     add_corpus_args(p)  # expert corpus
     g = p.add_argument_group("non-expert data")
     g.add_argument("--non-expert", action="append", required=True, metavar="lerobot:REPO",

@@ -330,7 +330,38 @@ def test_rerun_hook_writes_a_recording(dataset, checkpoints, tmp_path):
     rrd = tmp_path / "annotation.rrd"
     assert run_cli("--repo", REPO, "--root", str(dataset), "--checkpoint", str(checkpoints["tiny_a"]),
                    "--rerun", str(rrd)) == 0
-    assert rrd.is_file() and rrd.stat().st_size > 10_000  # frames and curves of 3 episodes
+    from rerun.experimental import RrdReader
+
+    # The same per-episode entities as plot_rewards.py, holding the values written to the dataset.
+    series, images = {}, {}
+    reader = RrdReader(rrd)
+    for chunk in reader.store().stream():
+        batch = chunk.to_record_batch()
+        if not chunk.is_static and "Scalars:scalars" in batch.schema.names:
+            series.setdefault(chunk.entity_path, []).extend(v[0] for v in batch.column("Scalars:scalars").to_pylist())
+        if "EncodedImage:blob" in batch.schema.names:
+            images.setdefault(chunk.entity_path, []).extend(batch.column("frame").to_pylist())
+    written = read_frame_columns(dataset, PROGRESSOR_COLUMNS)
+    for ep in range(N_CORRECT + N_FAILED):
+        base, rows = f"/episodes/ep_{ep:06d}", slice(ep * LENGTH, (ep + 1) * LENGTH)
+        np.testing.assert_allclose(series[f"{base}/reward/progressor"], written["reward.progressor"][rows], rtol=1e-6)
+        np.testing.assert_allclose(series[f"{base}/reward/progressor/mu"], written["reward.progressor.mu"][rows],
+                                   rtol=1e-6)
+        assert f"{base}/reward/progressor/mu_plus_sigma" in series
+        assert sorted(images[f"{base}/camera/fixed"]) == list(range(LENGTH))
+    tabs = set()
+    for store in reader.blueprints():
+        for chunk in reader.store(store=store).stream():
+            batch = chunk.to_record_batch()
+            if "ContainerBlueprint:display_name" in batch.schema.names:
+                tabs |= {v[0] for v in batch.column("ContainerBlueprint:display_name").to_pylist() if v}
+    assert {"episode 0 (correct)", "episode 1 (failed)", "episode 2 (correct)"} <= tabs
+    # At the end, the summary tab: the mean over the correct episodes (0 and 2) at each frame.
+    assert "Summary: correct vs failed" in tabs
+    reward = written["reward.progressor"].reshape(-1)
+    np.testing.assert_allclose(series["/summary/raw/progressor/correct"],
+                               (reward[:LENGTH] + reward[2 * LENGTH:]) / 2, rtol=1e-5)
+    np.testing.assert_allclose(series["/summary/raw/progressor/failed"], reward[LENGTH:2 * LENGTH], rtol=1e-5)
 
 
 def test_goal_distance_reward_by_hand():
@@ -422,3 +453,41 @@ def test_goal_image_file_is_used(dataset, checkpoints, tmp_path, base_frames):
 def test_annotator_options_reject_unknown_baseline_reward():
     with pytest.raises(AnnotationError, match="difference"):
         AnnotatorOptions(baseline_reward="ratio")
+
+
+def test_default_checkpoint_finds_the_main_jobs_model_and_says_how_to_make_one(tmp_path, checkpoints, monkeypatch):
+    from progressor_lerobot.annotation import progressor as annotator_module
+
+    monkeypatch.delenv("PROGRESSOR_CHECKPOINT", raising=False)
+    with pytest.raises(AnnotationError) as info:
+        annotator_module.default_checkpoint(tmp_path)
+    message = str(info.value)
+    assert "scripts/pretrain_progressor.py" in message and "make demo" in message
+    assert "runs/smoke/drawer_open/reward_models/progressor/model" in message
+
+    # What `make demo` (scripts/benchmark.py --scale smoke) writes, and an older run of another scale.
+    older = tmp_path / "results" / "cpu" / "push_block" / "reward_models" / "progressor" / "model"
+    demo = tmp_path / "runs" / "smoke" / "drawer_open" / "reward_models" / "progressor" / "model"
+    for i, path in enumerate((older, demo)):
+        shutil.copytree(checkpoints["tiny_a"], path)
+        os.utime(path / "config.json", (1_000_000 + i, 1_000_000 + i))
+    (tmp_path / "runs" / "x" / "y" / "reward_models" / "progressor" / "model").mkdir(parents=True)  # no config.json
+    assert annotator_module.default_checkpoint(tmp_path) == str(demo)
+
+    explicit = tmp_path / "outputs" / "progressor" / "model"
+    shutil.copytree(checkpoints["tiny_a"], explicit)
+    assert annotator_module.default_checkpoint(tmp_path) == str(explicit)
+    monkeypatch.setenv("PROGRESSOR_CHECKPOINT", str(checkpoints["tiny_b"]))
+    assert annotator_module.default_checkpoint(tmp_path) == str(checkpoints["tiny_b"])
+
+
+def test_missing_default_checkpoint_is_a_clear_error(dataset, monkeypatch, capsys):
+    from progressor_lerobot.annotation import progressor as annotator_module
+
+    monkeypatch.delenv("PROGRESSOR_CHECKPOINT", raising=False)
+    real = annotator_module.default_checkpoint
+    monkeypatch.setattr(annotator_module, "default_checkpoint", lambda: real(dataset.parent / "empty_project"))
+    before = tree_hashes(dataset)
+    err = _fails(capsys, "--repo", REPO, "--root", str(dataset))
+    assert "make demo" in err and "pretrain_progressor.py" in err and "nothing was written" in err
+    assert tree_hashes(dataset) == before

@@ -1,6 +1,7 @@
 """The benchmark pipeline end to end at the `tiny` scale: every stage through the real commands."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -43,14 +44,17 @@ def test_stage_cache_and_chain(tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_benchmark_end_to_end(tmp_path):
-    out = tmp_path / "bench"
-    cmd = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--scale", "tiny", "--tasks", "drawer-open",
-           "--out", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1500)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert "results:" in proc.stdout
-    run = json.loads((out / "results.json").read_text())
+def test_tiny_benchmark_end_to_end_through_the_gpu_script(tmp_path):
+    """benchmarks/gpu_run.sh at the tiny scale on the CPU: every stage through the real commands."""
+    out = tmp_path / "gpu_run"
+    env = {**os.environ, "GPU_RUN_SCALE": "tiny", "GPU_RUN_PERF": "none", "GPU_RUN_BUDGET_S": "1200"}
+    proc = subprocess.run(["bash", str(ROOT / "benchmarks" / "gpu_run.sh"), str(out)], capture_output=True,
+                          text=True, timeout=1500, env=env)
+    study = out / "study"
+    assert proc.returncode == 0, proc.stdout[-3000:] + (study.parent / "study.log").read_text()[-3000:]
+    assert "study exit code: 0" in (out / "machine.txt").read_text()
+    run = json.loads((study / "results.json").read_text())
+    assert run["complete"] is True
     task = run["tasks"][0]
     assert task["task"] == "drawer-open"
     assert {q["annotator"] for q in task["reward_quality"]} == {"progressor", "r3m", "vip"}
@@ -60,11 +64,13 @@ def test_tiny_benchmark_end_to_end(tmp_path):
         assert result["test"]["n_episodes"] == scale.eval_episodes
         assert 0.0 <= result["test"]["success_rate"] <= 1.0
         assert len(result["loss_curve"]) == scale.train_steps
-    assert (out / "drawer_open" / "rewards.png").stat().st_size > 10_000
-    assert (out / "drawer_open" / "rewards.rrd").stat().st_size > 1_000
-    md = (out / "results.md").read_text()
+    assert (study / "drawer_open" / "rewards.png").stat().st_size > 10_000
+    assert (study / "drawer_open" / "rewards.rrd").stat().st_size > 1_000
+    md = (study / "results.md").read_text()
     assert "## Success rate" in md and "Progressor-RWR-ACT" in md and "lerobot-eval" in md
-    # every stage is cached now: a rerun does no work
+    # every stage is cached now: the same benchmark command does no work
+    cmd = [sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--scale", "tiny", "--tasks", "drawer-open",
+           "--out", str(study)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0 and "[run]" not in proc.stdout and proc.stdout.count("[cached]") == len(run["stages"])
 

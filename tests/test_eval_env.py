@@ -126,9 +126,9 @@ def test_env_features_and_observations_match_the_dataset(dataset):
 def test_replaying_a_demonstration_reproduces_its_states_and_frames(dataset):
     """Same seed + the dataset's actions -> the dataset's states exactly and its frames up to codec loss."""
     from lerobot.envs import preprocess_observation
-    from progressor_lerobot.sim.record import _episode_rng
+    from progressor_lerobot.sim.record import episode_env_seed
 
-    env_seed, _ = _episode_rng(RECORD_SEED, 0, 0)  # episode 0, first attempt (failed demos verify at once)
+    env_seed = episode_env_seed(RECORD_SEED, 0, 0)  # episode 0, first attempt (failed demos verify at once)
     _, vec = _make_vec_env(seed_offset=0)  # 0: the recorder's own seed space, for this check only
     try:
         obs, info = vec.reset(seed=[env_seed])
@@ -153,9 +153,9 @@ def test_replaying_a_demonstration_reproduces_its_states_and_frames(dataset):
 
 def test_evaluation_seeds_are_offset_past_every_recorder_seed():
     from progressor_lerobot.evaluation import SEED_OFFSET
-    from progressor_lerobot.sim.record import _episode_rng
+    from progressor_lerobot.sim.record import episode_env_seed
 
-    recorder_seeds = [_episode_rng(s, e, a)[0] for s in (0, 1, 7) for e in range(40) for a in range(3)]
+    recorder_seeds = [episode_env_seed(s, e, a) for s in (0, 1, 7) for e in range(40) for a in range(3)]
     assert max(recorder_seeds) < 2**32 <= SEED_OFFSET
     _, vec = _make_vec_env()
     try:

@@ -155,12 +155,14 @@ def test_bad_input_names_the_fix(dataset, tmp_path, capsys):
     bare = write_frame_columns(root, {}, remove=names, output_root=tmp_path / "bare")
     rc, out, err = _run(capsys, "--repo", "local/syn", "--root", str(bare))
     assert rc == 2 and out == ""
-    assert "no reward.* columns" in err and "python scripts/annotate_rewards.py --repo local/syn" in err
+    # The command it names works as written: a dataset id comes with its --root.
+    assert "no reward.* columns" in err and f"python scripts/annotate_rewards.py --repo local/syn --root {bare}" in err
 
     n = len(frame_table(root))
     all_correct = write_frame_columns(root, {"episode_success": np.ones(n, dtype=np.int64)}, output_root=tmp_path / "ok")
     rc, _, err = _run(capsys, "--repo", "local/syn", "--root", str(all_correct))
     assert rc == 2 and "6 correct and 0 failed episodes" in err and "at least one of each" in err
+    assert f"label_episodes.py --repo local/syn --root {all_correct} --failed LIST" in err
 
     all_failed = write_frame_columns(root, {"episode_success": np.zeros(n, dtype=np.int64)}, output_root=tmp_path / "ko")
     rc, _, err = _run(capsys, "--repo", "local/syn", "--root", str(all_failed))

@@ -304,3 +304,7 @@ def test_cli_bad_input_exits_with_clear_error(tmp_path, capsys):
     # A repo that matches no recipe needs --task.
     rc = cli.main(["--src", str(src), "--labels", str(labels), "--repo", REPO, "--root", str(root)])
     assert rc == 2 and "--task is required" in capsys.readouterr().err
+    # A sim recipe holds generated data: importing recordings into it is refused.
+    rc = cli.main(["--src", str(src), "--labels", str(labels), "--repo", "sim_drawer_open", "--root", str(root)])
+    assert rc == 2 and "is the sim recipe sim_drawer_open.yaml" in capsys.readouterr().err
+    assert not root.exists()

@@ -208,7 +208,9 @@ def test_from_pretrained_is_strict(tmp_path):
     cfg = json.loads((tmp_path / "a" / "config.json").read_text())
     cfg["variant"]["trunk_dims"] = [128, 64]
     (tmp_path / "a" / "config.json").write_text(json.dumps(cfg))
-    with pytest.raises(RuntimeError):
+    # Weights that do not fit config.json: the short key report of CheckpointError, not torch's list of every key.
+    with pytest.raises(CheckpointError,
+                       match=r"model.safetensors does not match.*\n.*wrong shape keys, e.g. \['proj.0.fc1"):
         Progressor.from_pretrained(tmp_path / "a")
 
 

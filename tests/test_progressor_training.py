@@ -310,6 +310,23 @@ def test_loader_workers_decode_lerobot_triplets(synthetic_root):
     assert device_batch["o_j"].dtype == torch.float32 and float(device_batch["o_j"].max()) <= 1.0
 
 
+def test_loader_workers_decode_after_the_parent_did(synthetic_root):
+    # Regression: the parent decoding first (held-out set, a preview) filled a decoder cache that forked
+    # workers inherited, sharing its file handle; two workers then read garbage from torchcodec
+    # ("Invalid data found when processing input"). Each process must open its own decoders.
+    videos = lerobot_videos(str(synthetic_root))
+    for v in videos:
+        v.frames([0, len(v) - 1])
+    loader = make_loader(TripletDataset(videos, SharedTransform(SIZE, AugmentConfig.none()), seed=3), 4, num_workers=2)
+    batches = [b for _, b in zip(range(10), loader)]
+    assert len(batches) == 10
+    for b in batches:
+        yellow = {k: (b[k][:, 0] > 150).float().mean(dim=(1, 2)) for k in ("o_i", "o_j", "o_g")}
+        # The bar only grows along a correct episode: frames decoded in the workers are the requested ones.
+        assert (yellow["o_i"] <= yellow["o_j"] + 1e-6).all() and (yellow["o_j"] <= yellow["o_g"] + 1e-6).all()
+        assert (yellow["o_g"] > yellow["o_i"]).any()
+
+
 def test_corpus_cli_flags(synthetic_root, tmp_path):
     parser = add_corpus_args(argparse.ArgumentParser())
     args = parser.parse_args(["--corpus", f"lerobot:{synthetic_root}", "--episodes", "failed", "--preload", "16"])
@@ -384,8 +401,28 @@ def test_resume_continues_from_the_latest_checkpoint(tmp_path):
     _, history = pretrain(videos, PretrainConfig(**{**config.__dict__, "steps": 5}), tmp_path, resume=True)
     assert [r["step"] for r in history] == [4, 5]
     assert latest_checkpoint(tmp_path).name == "step_00000005"
+    # The optimizer state came back too: Adam's step counter went on from 3 (a fresh optimizer would say 2).
+    optim = torch.load(latest_checkpoint(tmp_path) / "optimizer.pt", weights_only=True)
+    assert {float(s["step"]) for s in optim["state"].values()} == {5.0}
+    # A checkpoint of another network is refused with the keys that differ, not a traceback.
+    with pytest.raises(ValueError, match=r"does not match the Progressor 'small' network(.|\n)*same --model"):
+        pretrain(videos, PretrainConfig(**{**config.__dict__, "model": "small", "steps": 6}), tmp_path, resume=True)
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         pretrain(videos, config, tmp_path / "fresh", resume=True)
+
+
+def test_load_pretrained_accepts_a_run_folder_and_rejects_other_files(pretrained, tmp_path):
+    from progressor_lerobot.training.pretrain import load_pretrained
+
+    # A pretraining output folder stands for its final model, as annotate_rewards.py --checkpoint takes it.
+    model = load_pretrained(pretrained["dir"])
+    ref = Progressor.from_pretrained(pretrained["model"])
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), ref.state_dict().values()))
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(FileNotFoundError, match="release .pth"):
+        load_pretrained(tmp_path / "notes.txt")
+    with pytest.raises(FileNotFoundError, match="no config.json"):
+        load_pretrained(tmp_path)
 
 
 def test_push_back_lowers_non_expert_mu_and_keeps_expert_progress(pretrained, synthetic_root, tmp_path):

@@ -1,5 +1,6 @@
 """RWR-ACT plugin: the weighted loss against stock ACT and the formula, the reward's path through the
-processors, start-up and bad-input errors, the `lerobot` shim and presets, and a real lerobot-train run."""
+processors, start-up and bad-input errors, the `lerobot` shim and presets, and a real lerobot-train run
+whose checkpoint the stock lerobot-eval rolls out in the progressor_sim env plugin."""
 
 from __future__ import annotations
 
@@ -248,6 +249,8 @@ def test_shim_maps_hydra_style_onto_lerobot_train_flags(capsys):
     with pytest.raises(ShimError, match=r"unknown preset 'paper'; available presets: \['act_paper', 'rwr_act_paper'\]"):
         translate(["train", "preset=paper"])
     assert main(["record"]) == 2 and "lerobot-record" in capsys.readouterr().err
+    assert main([]) == 2 and "missing command" in capsys.readouterr().err
+    assert main(["--help"]) == 0 and "lerobot-eval" in capsys.readouterr().out
     assert main(["train", "policy=rwr_act", "steps=3", "--dry-run"]) == 0
     assert capsys.readouterr().out.strip() == "lerobot-train --policy.type=rwr_act --steps=3"
     assert (BIN / "lerobot").is_file()  # the console script is installed with the plugin
@@ -280,11 +283,14 @@ TRAIN_FLAGS = [
 
 @pytest.fixture(scope="module")
 def annotated_dataset(tmp_path_factory):
+    """A tiny sim dataset (so that lerobot-eval's progressor_sim env fits its checkpoints) plus a reward."""
     from progressor_lerobot.columns import frame_table, write_frame_columns
-    from progressor_lerobot.synthetic import make_synthetic_dataset
+    from progressor_lerobot.sim.record import RecordConfig, make_sim_demos
 
     base = tmp_path_factory.mktemp("rwr") / "plain"
-    make_synthetic_dataset(base, "local/rwr_tiny", n_correct=2, n_failed=2, length=16, image_size=32, seed=0)
+    # Failed demonstrations verify at any length; 16 frames of 32x32 keep it to a few seconds.
+    cfg = RecordConfig(task="drawer-open", n_correct=0, n_failed=2, episode_length=16, image_size=32, seed=0)
+    make_sim_demos(cfg, "local/rwr_tiny", base)
     frames = frame_table(base)
     reward = (frames["frame_index"].to_numpy() / 15.0).astype(np.float32)  # in [0, 1]
     annotated = base.parent / "annotated"
@@ -322,10 +328,19 @@ def test_lerobot_train_rwr_act_end_to_end(annotated_dataset, tmp_path):
     obs = {
         "observation.images.fixed": torch.rand(3, 32, 32),
         "observation.images.wrist": torch.rand(3, 32, 32),
-        "observation.state": torch.randn(4),
+        "observation.state": torch.randn(8),
     }
     action = post(policy.select_action(pre(obs)))
     assert action.shape == (1, 4) and torch.isfinite(action).all()
+
+    # The stock lerobot-eval loads it (--policy.path) and rolls it out in the progressor_sim env plugin.
+    from progressor_lerobot.evaluation import evaluate_policy
+
+    result = evaluate_policy(model_dir, "drawer-open", 1, seed=0, output_dir=tmp_path / "eval", episode_length=10,
+                             timeout_s=240)
+    assert result["n_episodes"] == 1 and result["success_rate"] in (0.0, 1.0)
+    eval_log = Path(result["log_path"]).read_text()
+    assert "Imported third-party plugin: lerobot_policy_rwr_act" in eval_log and "progressor_sim_rwr_act" in eval_log
 
     # --resume reloads LeRobot's stock preprocessor (it drops the reward); training goes on weighted.
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
@@ -340,7 +355,13 @@ def test_lerobot_train_rwr_act_end_to_end(annotated_dataset, tmp_path):
 
 @pytest.mark.slow
 def test_lerobot_train_refuses_a_reward_key_the_dataset_lacks(annotated_dataset, tmp_path):
-    done = _lerobot_train(annotated_dataset, tmp_path / "run", "--steps=1", "--policy.reward_key=reward.progresor")
+    """Through the hydra-style `lerobot train` shim, which runs the real lerobot-train."""
+    hydra = [a.removeprefix("--").replace("policy.type=", "policy=") for a in TRAIN_FLAGS]
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "HF_LEROBOT_HOME": str(tmp_path / "hf")}
+    done = subprocess.run(
+        [str(BIN / "lerobot"), "train", "dataset.repo_id=local/rwr_tiny", f"dataset.root={annotated_dataset}",
+         f"output_dir={tmp_path / 'run'}", *hydra, "steps=1", "policy.reward_key=reward.progresor"],
+        capture_output=True, text=True, env=env, timeout=240)
     assert done.returncode != 0
     assert ("'reward.progresor' is not a column of" in done.stderr
             and "Reward columns in this dataset: ['reward.progressor']" in done.stderr), done.stderr[-2000:]

@@ -24,6 +24,8 @@ from progressor_lerobot.sim.record import (
     ROBOT_TYPE,
     Demonstrator,
     RecordConfig,
+    episode_env_seed,
+    episode_rng,
     episode_plan,
     record_episode,
     rollout,
@@ -114,6 +116,23 @@ def test_recording_is_deterministic_for_a_seed(sim_ds):
     np.testing.assert_array_equal(again.extras[NEXT_SUCCESS_KEY].ravel(), np.stack(ep0[NEXT_SUCCESS_KEY].to_numpy()).ravel())
 
 
+def test_episode_env_seed_replays_the_recorded_episode(sim_ds):
+    """The public env seed of episode 1 plus the dataset's actions give the dataset's states exactly."""
+    seeds = [episode_env_seed(0, e, a) for e in range(4) for a in range(3)]
+    assert len(set(seeds)) == len(seeds) and all(0 <= s < 2**32 for s in seeds)
+    assert episode_env_seed(0, 1) == episode_rng(0, 1, 0)[0] != episode_env_seed(1, 1)
+    ep1 = _frames(sim_ds).query("episode_index == 1").sort_values("frame_index")
+    actions, states = np.stack(ep1[ACTION_KEY].to_numpy()), np.stack(ep1[STATE_KEY].to_numpy())
+    with SimTaskEnv(TASK, image_size=SIZE, max_episode_steps=LENGTH) as env:
+        env.render_frames = False  # physics only
+        obs, _ = env.reset(seed=episode_env_seed(0, 1))
+        replayed = []
+        for action in actions:
+            replayed.append(obs["agent_pos"])
+            obs, *_ = env.step(action)
+    np.testing.assert_array_equal(np.stack(replayed), states)
+
+
 @pytest.mark.slow
 def test_same_seed_same_dataset_through_the_cli(tmp_path, capsys):
     """Run the real CLI (subprocess): same seed -> same parquet and frames; no EGL noise at exit."""
@@ -153,6 +172,23 @@ def test_unknown_task_lists_the_valid_ones(tmp_path, capsys):
     assert not (tmp_path / "x").exists()
     with pytest.raises(ValueError, match="drawer-open"):
         get_task("nope")
+
+
+def test_repo_resolves_through_the_recipes_and_refuses_another_tasks_recipe(tmp_path, capsys):
+    from progressor_lerobot.recipes import list_recipes
+
+    cli = _cli()
+    recipe = list_recipes()["sim_drawer_open"]
+    assert cli.resolve_target("drawer-open", None, None) == (recipe.repo_id, recipe.dataset_root())
+    assert cli.resolve_target("drawer-open", "sim_drawer_open", str(tmp_path)) == (recipe.repo_id, tmp_path)
+    assert cli.resolve_target("drawer-open", "local/mine", str(tmp_path)) == ("local/mine", tmp_path)
+    # Another task's sim recipe, or a recipe of the user's own recordings: refused, nothing written.
+    for repo, what in (("sim_drawer_open", "sim task 'drawer-open'"), ("local/ur5_push_block", "imported")):
+        rc = cli.main(["--task", "push-block", "--correct", "0", "--failed", "1", "--repo", repo,
+                       "--root", str(tmp_path / "x")])
+        err = capsys.readouterr().err
+        assert rc == 2 and what in err and "--task 'push-block'" in err, err
+    assert not (tmp_path / "x").exists()
 
 
 def test_existing_output_is_refused_in_process(tmp_path, capsys):

@@ -5,7 +5,7 @@ world in LeRobot's env convention (``pixels/<cam>`` uint8 HWC, ``agent_pos`` flo
 evaluation adds only what recording must not do:
 
 - **held-out seeds**: ``reset(seed=k)`` seeds Meta-World with ``seed_offset + k``. The recorder
-  derives every episode's seed from a 32-bit hash (``record._episode_rng``), so all training
+  derives every episode's seed from a 32-bit hash (``record.episode_env_seed``), so all training
   demonstrations use seeds below ``2**32``; with the default offset ``2**32`` no evaluation seed
   can ever equal a training one, whatever ``--seed`` is given to ``lerobot-eval``;
 - **success criterion**: ``any_step`` ends the episode at the first step the env reports success

@@ -35,7 +35,10 @@ Runs LeRobot's `lerobot-train` with the arguments rewritten from the hydra style
   KEY=VALUE          -> --KEY=VALUE          (e.g. dataset.root=/data/x policy.omega=0.1)
   --KEY=VALUE        passed through unchanged
   --dry-run          print the lerobot-train command and exit
-Run `lerobot-train --help` for every training option.
+Example:
+  lerobot train policy=rwr_act dataset.repo_id=local/sim_drawer_open dataset.root=DIR policy.omega=0.1
+Run `lerobot-train --help` for every training option. `train` is the only command this shim knows;
+anything else is refused: use LeRobot's own commands (lerobot-eval, lerobot-record, ...) for the rest.
 """
 
 
@@ -91,7 +94,9 @@ def translate_train_args(args: Sequence[str]) -> list[str]:
 
 def translate(argv: Sequence[str]) -> list[str]:
     """Map a whole ``lerobot ...`` command line (without the program name) onto ``lerobot-train`` args."""
-    if not argv or argv[0] in ("-h", "--help", "help"):
+    if not argv:
+        raise ShimError("lerobot: missing command (only `train` is known)\n" + USAGE.format(presets=", ".join(available_presets())))
+    if argv[0] in ("-h", "--help", "help"):
         raise ShimError(USAGE.format(presets=", ".join(available_presets())))
     command, *rest = argv
     if command != "train":

@@ -9,6 +9,7 @@ does not depend on the batch). Writes ``<column>`` (the reward), ``<column>.mu``
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -24,27 +25,54 @@ from progressor_lerobot.annotation.base import (
 )
 from progressor_lerobot.paths import PROJECT_ROOT
 
-#: Where ``--checkpoint`` is looked for when omitted: ``$PROGRESSOR_CHECKPOINT``, then these.
-DEFAULT_CHECKPOINTS = (
-    PROJECT_ROOT / "outputs" / "progressor" / "model",
-    PROJECT_ROOT / "runs" / "progressor" / "model",
-)
+log = logging.getLogger(__name__)
+
+#: Where ``--checkpoint`` is looked for when omitted: ``$PROGRESSOR_CHECKPOINT``, then these, then the
+#: newest Progressor trained by the main job (``scripts/benchmark.py`` / ``make demo``, see BENCHMARK_GLOBS).
+DEFAULT_CHECKPOINTS = ("outputs/progressor/model", "runs/progressor/model")
+#: ``scripts/benchmark.py`` writes <run dir>/<task>/reward_models/progressor/model, the run dir being
+#: runs/<name> (``make demo``: runs/smoke) or results/<name> for --scale cpu / paper.
+BENCHMARK_GLOBS = tuple(f"{top}/*/*/reward_models/progressor/model" for top in ("runs", "results"))
 # Inside an output folder of scripts/pretrain_progressor.py, the final model's folder.
 FINAL_MODEL_DIR = "model"
 OFFICIAL_SUFFIXES = (".pth", ".pt")
+HOW_TO_MAKE_ONE = (
+    "make one with `python scripts/pretrain_progressor.py --config small --corpus lerobot:<recipe or dataset folder> "
+    "--episodes success --output-dir outputs/progressor` (writes outputs/progressor/model), or with `make demo` "
+    "(= `python scripts/benchmark.py --tasks drawer-open --scale smoke`, writes "
+    "runs/smoke/drawer_open/reward_models/progressor/model); or pass --checkpoint an official release .pth")
 
 
-def default_checkpoint() -> str:
-    """The checkpoint used without ``--checkpoint``; a clear error naming where it looked otherwise."""
+def _is_model_dir(path: Path) -> bool:
+    return (path / "config.json").is_file()
+
+
+def benchmark_checkpoints(project_root: Path = PROJECT_ROOT) -> list[Path]:
+    """Progressor models saved by the main job (``scripts/benchmark.py``), newest first."""
+    found = {p for pattern in BENCHMARK_GLOBS for p in Path(project_root).glob(pattern) if _is_model_dir(p)}
+    return sorted(found, key=lambda p: (p / "config.json").stat().st_mtime, reverse=True)
+
+
+def default_checkpoint(project_root: Path = PROJECT_ROOT) -> str:
+    """The checkpoint used without ``--checkpoint``; a clear error naming where it looked otherwise.
+
+    Order: ``$PROGRESSOR_CHECKPOINT``, ``outputs/progressor/model``, ``runs/progressor/model``, then
+    the newest ``runs|results/*/*/reward_models/progressor/model`` written by the main job.
+    """
     env = os.environ.get("PROGRESSOR_CHECKPOINT")
-    candidates = ([Path(env)] if env else []) + list(DEFAULT_CHECKPOINTS)
-    for c in candidates:
-        if c.exists():
-            return str(c)
+    if env:
+        return env  # a file, a folder or a hub id: load_progressor says what is wrong with it
+    project_root = Path(project_root)
+    for c in DEFAULT_CHECKPOINTS:
+        if _is_model_dir(project_root / c):
+            return str(project_root / c)
+    trained = benchmark_checkpoints(project_root)
+    if trained:
+        return str(trained[0])
+    looked = ", ".join((*DEFAULT_CHECKPOINTS, *BENCHMARK_GLOBS))
     raise AnnotationError(
-        "--model progressor needs --checkpoint (an official .pth, or a directory / hub id saved by this project); "
-        "none given and none found at " + ", ".join(str(c) for c in candidates)
-        + " (set $PROGRESSOR_CHECKPOINT to choose a default)")
+        "--model progressor needs a checkpoint: none was given (--checkpoint), $PROGRESSOR_CHECKPOINT is unset, "
+        f"and there is no trained model at {looked} (under {project_root}). " + HOW_TO_MAKE_ONE[0].upper() + HOW_TO_MAKE_ONE[1:])
 
 
 def load_progressor(checkpoint: str, device: torch.device):
@@ -95,7 +123,9 @@ class ProgressorAnnotator(EmbeddingAnnotator):
     @classmethod
     def load(cls, checkpoint: str | None, device: torch.device, options: AnnotatorOptions,
              column: str | None = None) -> ProgressorAnnotator:
-        checkpoint = checkpoint or default_checkpoint()
+        if not checkpoint:
+            checkpoint = default_checkpoint()
+            log.info("no --checkpoint given: using %s (see --help for the search order)", checkpoint)
         return cls(load_progressor(checkpoint, device), str(checkpoint), options, column, device)
 
     def embed(self, frames: Tensor) -> Tensor:

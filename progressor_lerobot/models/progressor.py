@@ -218,6 +218,19 @@ class Progressor(
         return super()._from_pretrained(strict=strict, **kwargs)
 
     @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):  # type: ignore[override]
+        # A model.safetensors that does not fit config.json gets the same short missing / unexpected key
+        # report as a release file, instead of torch's list of every key.
+        if strict:
+            from safetensors import safe_open
+
+            with safe_open(model_file, framework="pt") as f:
+                shapes = {k: f.get_slice(k).get_shape() for k in f.keys()}
+            check_state_dict_keys(model, {k: torch.empty(s, device="meta") for k, s in shapes.items()},
+                                  source=str(model_file))
+        return super()._load_as_safetensor(model, model_file, map_location, strict)
+
+    @classmethod
     def from_official_checkpoint(cls, path: str | Path, map_location: str | torch.device = "cpu") -> Progressor:
         """Load an authors' release ``.pth`` (any of its layouts), inferring the variant; eval mode."""
         path = Path(path)

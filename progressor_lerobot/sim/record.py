@@ -138,10 +138,24 @@ class Demonstrator:
             self.hold_grip = 1.0
 
 
-def _episode_rng(seed: int, episode: int, attempt: int) -> tuple[int, np.random.Generator]:
+def episode_rng(seed: int, episode: int, attempt: int = 0) -> tuple[int, np.random.Generator]:
+    """(env seed, demonstrator RNG) of attempt ``attempt`` at episode ``episode`` of a run with ``seed``.
+
+    The env seed is what :meth:`SimTaskEnv.reset` gets; it is a 32-bit value (evaluation offsets
+    its seeds past 2**32 so it never replays a recorded configuration). The generator drives the
+    demonstrator's action noise and failure offset.
+    """
     ss = np.random.SeedSequence([seed, episode, attempt])
     env_seed = int(ss.generate_state(1)[0])
     return env_seed, np.random.default_rng(ss)
+
+
+def episode_env_seed(seed: int, episode: int, attempt: int = 0) -> int:
+    """The env seed (``SimTaskEnv.reset(seed=...)``) the recorder used for episode ``episode`` of a
+    run with ``--seed seed``, on try ``attempt`` (0: the first; a demonstration that failed its check is
+    re-recorded with attempt + 1, see :func:`record_episode`). Replaying the dataset's actions from
+    this seed reproduces the episode."""
+    return episode_rng(seed, episode, attempt)[0]
 
 
 def rollout(env: SimTaskEnv, demonstrator: Demonstrator, length: int, env_seed: int) -> dict[str, np.ndarray]:
@@ -190,14 +204,14 @@ def record_episode(env: SimTaskEnv, cfg: RecordConfig, index: int, correct: bool
     for attempt in range(cfg.max_attempts):
         # Physics alone is ~50x cheaper than rendering two cameras, so check the attempt without
         # images first and render only the one that passes; same seeds give the same rollout.
-        env_seed, rng = _episode_rng(cfg.seed, index, attempt)
+        env_seed, rng = episode_rng(cfg.seed, index, attempt)
         env.render_frames = False
         try:
             plan = rollout(env, Demonstrator(task, not correct, rng, cfg), cfg.episode_length, env_seed)
         finally:
             env.render_frames = True
         if verified(plan["next_success"], correct):
-            env_seed, rng = _episode_rng(cfg.seed, index, attempt)
+            env_seed, rng = episode_rng(cfg.seed, index, attempt)
             ep = rollout(env, Demonstrator(task, not correct, rng, cfg), cfg.episode_length, env_seed)
             same = np.array_equal(ep["action"], plan["action"]) and np.array_equal(ep["next_success"], plan["next_success"])
             if not same:

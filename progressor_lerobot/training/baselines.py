@@ -61,7 +61,7 @@ from torch.utils.data import IterableDataset, get_worker_info
 from progressor_lerobot.models.loading import FINAL_MODEL_DIR
 from progressor_lerobot.models.r3m import R3M, R3MConfig, ResNetRewardEncoder, resize_crop
 from progressor_lerobot.models.vip import VIP, VIPConfig
-from progressor_lerobot.training.checkpoint import STATE_FILE, latest_checkpoint, load_checkpoint
+from progressor_lerobot.training.checkpoint import STATE_FILE, check_output_dir, load_checkpoint
 from progressor_lerobot.training.corpora import Video
 from progressor_lerobot.training.losses import LossOutput
 from progressor_lerobot.training.loop import endless, make_loader, train_loop
@@ -389,12 +389,7 @@ def train_baseline(videos: Sequence[Video], config: BaselineTrainConfig, output_
 
     accelerator = accelerator or Accelerator()
     output_dir = Path(output_dir)
-    existing = latest_checkpoint(output_dir)
-    if existing is not None and not resume:
-        raise FileExistsError(f"{output_dir} already has checkpoints (latest {existing.name}); pass --resume to "
-                              "continue that run, or choose another --output-dir")
-    if resume and existing is None:
-        raise FileNotFoundError(f"--resume: no checkpoint under {output_dir / 'checkpoints'}")
+    existing = check_output_dir(output_dir, resume)
     output_dir.mkdir(parents=True, exist_ok=True)
 
     videos = usable_videos(videos)

@@ -74,11 +74,30 @@ def load_checkpoint(path: str | Path, model, optimizer: torch.optim.Optimizer | 
     state_file = path / STATE_FILE
     if not state_file.is_file():
         raise FileNotFoundError(f"{path} is not a training checkpoint: no {STATE_FILE}")
-    load_model(model, str(path / "model.safetensors"), strict=True)
+    meta = json.loads(state_file.read_text())
+    weights = path / "model.safetensors"
+    check_weights_fit(model, weights, hint=f"it was trained with the network {meta.get('config', {}).get('model')}; "
+                                          "resume with the same --model / --config flags as that run")
+    load_model(model, str(weights), strict=True)
     if optimizer is not None:
         optimizer.load_state_dict(torch.load(path / OPTIMIZER_FILE, map_location="cpu", weights_only=True))
-    meta = json.loads(state_file.read_text())
     return TrainingState(step=int(meta["step"]), config=meta.get("config", {}))
+
+
+def check_weights_fit(model, weights: Path, hint: str = "") -> None:
+    """Raise a ValueError naming a few missing / unexpected / mis-shaped keys if ``weights`` do not fit ``model``."""
+    from safetensors import safe_open
+
+    from progressor_lerobot.models.progressor import CheckpointError, check_state_dict_keys
+
+    if not weights.is_file():
+        raise FileNotFoundError(f"{weights.parent} is not a complete checkpoint: no {weights.name}")
+    with safe_open(str(weights), framework="pt") as f:
+        state = {k: torch.empty(f.get_slice(k).get_shape(), device="meta") for k in f.keys()}
+    try:
+        check_state_dict_keys(model, state, source=str(weights))
+    except CheckpointError as err:
+        raise CheckpointError(f"{err}\n{hint}" if hint else str(err)) from None
 
 
 def check_output_dir(output_dir: str | Path, resume: bool) -> Path | None:

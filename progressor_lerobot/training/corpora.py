@@ -109,10 +109,13 @@ class FileVideo:
         self._length = self._count_frames()
 
     def _open(self):
-        if self._decoder is None:
+        # A decoder opened by another process (inherited through fork by a DataLoader worker) shares its file
+        # handle with that process: reopen one private to this process, as _decode does for LeRobot videos.
+        if self._decoder is None or getattr(self, "_pid", None) != os.getpid():
             from torchcodec.decoders import VideoDecoder
 
             self._decoder = VideoDecoder(str(self.path), dimension_order="NHWC")
+            self._pid = os.getpid()
         return self._decoder
 
     def _count_frames(self) -> int:
@@ -391,7 +394,8 @@ def add_corpus_args(parser: argparse.ArgumentParser, prefix: str = "", required:
     group = parser.add_argument_group(f"{prefix or 'training '}corpus")
     group.add_argument(f"--{prefix}corpus", dest=f"{dest}corpus", action="append", required=required,
                        metavar="KIND:LOCATION",
-                       help="a training corpus; repeat to mix several. KIND is 'epic' (EPIC-KITCHENS rgb_frames "
+                       help=f"{'a ' + prefix.rstrip('-') if prefix else 'a training'} corpus; repeat to mix several. "
+                            "KIND is 'epic' (EPIC-KITCHENS rgb_frames "
                             "tree: epic:/data/EPIC-KITCHENS), 'videos' (a folder of video files) or 'lerobot' "
                             "(a LeRobot dataset: recipe name, repo id, REPO@ROOT or dataset folder)")
     group.add_argument(f"--{prefix}camera", dest=f"{dest}camera", default=None,

@@ -154,21 +154,30 @@ def _resized_like(frames: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 
 def load_pretrained(source: str | Path) -> Progressor:
-    """A network from a ``save_pretrained`` folder, a Hub id or an authors' release ``.pth`` file."""
-    path = Path(source)
-    if path.suffix in (".pth", ".pt") and path.is_file():
+    """A network from a ``save_pretrained`` folder (or a pretraining run folder: its ``model/``, else its
+    latest checkpoint), a Hub id or an authors' release ``.pth`` file."""
+    from progressor_lerobot.models.loading import resolve_pretrained_dir
+
+    path = Path(source).expanduser()
+    if path.is_file():
+        if path.suffix not in (".pth", ".pt"):
+            raise FileNotFoundError(f"{path}: expected an authors' release .pth/.pt file or a folder written by "
+                                    "save_pretrained (config.json + model.safetensors)")
         return Progressor.from_official_checkpoint(path)
-    if path.is_dir() and not (path / "model.safetensors").is_file():
-        raise FileNotFoundError(f"{path} has no model.safetensors: expected a folder written by save_pretrained "
-                                f"(e.g. OUTPUT_DIR/model of a pretraining run); it holds {sorted(p.name for p in path.iterdir())[:8]}")
-    if path.exists() or str(source).startswith((".", "/", "~")):
-        if not path.exists():
-            raise FileNotFoundError(f"no pretrained model at {path}")
+    if path.is_dir():
+        directory = resolve_pretrained_dir(path)
+        if directory is None or not (directory / "model.safetensors").is_file():
+            raise FileNotFoundError(f"{path} has no config.json + model.safetensors: expected a folder written by "
+                                    "save_pretrained, or a pretraining output folder (with model/ or checkpoints/); "
+                                    f"it holds {sorted(p.name for p in path.iterdir())[:8]}")
+        return Progressor.from_pretrained(directory)
+    if str(source).startswith((".", "/", "~")) or str(source).count("/") != 1:
+        raise FileNotFoundError(f"no pretrained model at {path}")
     try:
-        return Progressor.from_pretrained(source)
+        return Progressor.from_pretrained(str(source))
     except (OSError, ValueError) as err:
-        raise FileNotFoundError(f"cannot load a pretrained Progressor from {source!r}: not a local save_pretrained "
-                                f"folder, and the Hub lookup failed ({type(err).__name__}: {err})") from None
+        raise FileNotFoundError(f"cannot load a pretrained Progressor from {source!r}: no such local folder, and the "
+                                f"Hub lookup failed ({type(err).__name__}: {err})") from None
 
 
 def build_model(name_or_config: str | ProgressorConfig, init_from: str | Path | None = None) -> Progressor:

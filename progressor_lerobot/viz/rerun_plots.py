@@ -351,6 +351,31 @@ def log_annotation(rec: rr.RecordingStream, episode_index: int, success: bool | 
         send_blueprint: re-send a blueprint with a tab for every episode logged so far to this stream.
         jpeg_quality: JPEG quality of the logged frames; None logs raw pixels.
     """
+    episode = annotation_episode(episode_index, success, rewards, frame_index)
+    log_episode(rec, episode, frames, jpeg_quality=jpeg_quality)
+    if send_blueprint:
+        layouts = _ANNOTATION_LAYOUTS.setdefault(rec.get_recording_id(), [])
+        layouts[:] = [lay for lay in layouts if lay.episode_index != episode_index]
+        layouts.append(EpisodeLayout(episode_index, success, [camera_short(c) for c in (frames or {})],
+                                     list(episode.rewards)))
+        rec.send_blueprint(make_blueprint(sorted(layouts, key=lambda lay: lay.episode_index), fps=fps))
+
+
+def log_annotation_summary(rec: rr.RecordingStream, root: Path, episodes: Sequence[EpisodeRewards], *,
+                           fps: float | None = None) -> None:
+    """After the last :func:`log_annotation`: log the correct-vs-failed summary of ``episodes`` and
+    re-send the blueprint with the "Summary" tab first, the layout ``plot_rewards.py`` writes."""
+    if not episodes:
+        return
+    annotators = list(episodes[0].rewards)
+    log_summary(rec, DatasetRewards(Path(root), annotators, list(episodes)))
+    layouts = sorted(_ANNOTATION_LAYOUTS.get(rec.get_recording_id(), []), key=lambda lay: lay.episode_index)
+    rec.send_blueprint(make_blueprint(layouts, annotators, fps=fps))
+
+
+def annotation_episode(episode_index: int, success: bool | None, rewards: Mapping[str, np.ndarray],
+                       frame_index: np.ndarray | None = None) -> EpisodeRewards:
+    """An :class:`EpisodeRewards` from ``{column or annotator: (T,)}`` as :func:`log_annotation` takes them."""
     base, mu, sigma = _split_reward_keys(rewards)
     if not base:
         raise ValueError("log_annotation needs at least one reward array")
@@ -359,10 +384,4 @@ def log_annotation(rec: rr.RecordingStream, episode_index: int, success: bool | 
         raise ValueError(f"episode {episode_index}: reward arrays of different lengths {sorted(lengths)}")
     t = lengths.pop()
     index = np.arange(t) if frame_index is None else np.asarray(frame_index)
-    episode = EpisodeRewards(episode_index, success, index, base, mu, sigma)
-    log_episode(rec, episode, frames, jpeg_quality=jpeg_quality)
-    if send_blueprint:
-        layouts = _ANNOTATION_LAYOUTS.setdefault(rec.get_recording_id(), [])
-        layouts[:] = [lay for lay in layouts if lay.episode_index != episode_index]
-        layouts.append(EpisodeLayout(episode_index, success, [camera_short(c) for c in (frames or {})], list(base)))
-        rec.send_blueprint(make_blueprint(sorted(layouts, key=lambda lay: lay.episode_index), fps=fps))
+    return EpisodeRewards(episode_index, success, index, base, mu, sigma)
