@@ -48,8 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--image-size", type=int, default=None,
                    help="dataset frame size in pixels (default: the model's input size, so that both measurements "
                         "run at the same resolution)")
-    p.add_argument("--repeats", type=int, default=2,
-                   help="full runs, interleaved with repeats + 1 bare passes; the best of each is compared (default: 2)")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="full runs and as many bare passes, interleaved; the best of each is compared (default: 3)")
     p.add_argument("--variant", default="metaworld",
                    help="Progressor variant: metaworld (ResNet18, 84 px, default), epic (ResNet34, 224 px), "
                         "small, tiny")
@@ -100,12 +100,17 @@ def main(argv: list[str] | None = None) -> int:
         import lerobot.datasets.compute_stats  # noqa: F401
         import lerobot.datasets.feature_utils  # noqa: F401
 
-        bare_runs, full_runs, summaries = [bare_forward(model, frames, args.batch_size, device)], [], []
-        for _ in range(args.repeats):
+        # As many bare passes as full runs, alternating which goes first (ABBA...), so that neither side
+        # gets more draws or a systematically warmer machine.
+        bare_runs, full_runs, summaries = [], [], []
+        for k in range(args.repeats):
+            if k % 2:
+                bare_runs.append(bare_forward(model, frames, args.batch_size, device))
             t0, c0 = time.perf_counter(), time.process_time()
             summaries.append(annotate_dataset(cfg))
             full_runs.append((time.perf_counter() - t0, time.process_time() - c0))
-            bare_runs.append(bare_forward(model, frames, args.batch_size, device))
+            if not k % 2:
+                bare_runs.append(bare_forward(model, frames, args.batch_size, device))
 
     # Best of each: on a shared machine, load from other processes only ever slows a run down.
     bare, bare_cpu = min(bare_runs)
