@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import json
 import math
@@ -11,22 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import load_script
 from progressor_lerobot.columns import frame_table, write_frame_columns
 from progressor_lerobot.reward_quality import auroc, log_contrast, omega_for_contrast
 from progressor_lerobot.synthetic import make_synthetic_dataset
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 LENGTH = 8
 
 
-def _load_script(name: str):
-    spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-evaluate = _load_script("evaluate_rewards")
+evaluate = load_script("evaluate_rewards")
 
 
 @pytest.fixture(scope="module")

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import io
 import subprocess
 import uuid
@@ -11,21 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import load_script
 from progressor_lerobot.columns import frame_table, read_frame_columns, write_frame_columns
 from progressor_lerobot.synthetic import make_synthetic_dataset
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 LENGTH = 12
 
 
-def _load_script(name: str):
-    spec = importlib.util.spec_from_file_location(name, REPO_ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-plot_rewards = _load_script("plot_rewards")
+plot_rewards = load_script("plot_rewards")
 
 
 @pytest.fixture(scope="module")

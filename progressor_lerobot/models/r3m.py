@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from abc import ABCMeta, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -143,7 +144,7 @@ def infer_resnet_depth(state: Mapping[str, Tensor], source: str) -> int:
     return 34 if len(layer3) == 6 else 18
 
 
-class ResNetRewardEncoder(nn.Module):
+class ResNetRewardEncoder(nn.Module, metaclass=ABCMeta):
     """A released-style ResNet image encoder: what R3M and VIP have in common.
 
     ``forward`` keeps the releases' semantics (float pixels in [0, 255]); :meth:`embed` is the entry point
@@ -167,12 +168,14 @@ class ResNetRewardEncoder(nn.Module):
         self.register_buffer("pixel_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1) * 255, persistent=False)
         self.register_buffer("pixel_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1) * 255, persistent=False)
 
+    @abstractmethod
     def _make_fc(self) -> nn.Module:
-        raise NotImplementedError
+        """The head that replaces torchvision's ``fc`` (Identity for R3M, the projection for VIP)."""
 
     @property
+    @abstractmethod
     def embedding_dim(self) -> int:
-        raise NotImplementedError
+        """Width of :meth:`embed`'s output."""
 
     @property
     def image_size(self) -> int:
@@ -235,8 +238,9 @@ class ResNetRewardEncoder(nn.Module):
 
     # ---- the authors' release ----------------------------------------------------------------------
     @classmethod
+    @abstractmethod
     def config_from_release_state(cls, state: Mapping[str, Tensor], source: str) -> Any:
-        raise NotImplementedError
+        """The config (depth, widths) that the released ``state`` was trained with."""
 
     @classmethod
     def clean_release_state(cls, state: dict[str, Tensor]) -> dict[str, Tensor]:
