@@ -99,7 +99,7 @@ SCALES: dict[str, Scale] = {
     "tiny": Scale("tiny", 1, 1, 110, 32, 1, ("--model", "tiny", "--steps", "4", "--batch-size", "4"),
                   ("--config", "small", "--steps", "2", "--batch-size", "4", "--image-size", "32"),
                   _TINY_ACT, 2, 4, (0,), 1, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
-    # The README's main job: one task, small but real, about 15 minutes on 2 CPU cores. The tiny
+    # The README's main job: one task, small but real, about 7 minutes on 2 idle CPU cores. The tiny
     # Progressor (a 4-layer CNN at 32 px) already separates correct from failed drawer-open demos.
     "smoke": Scale("smoke", 4, 4, 120, 64, 4,
                    ("--model", "tiny", "--steps", "300", "--batch-size", "32", "--preload", "32"),

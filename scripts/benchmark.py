@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tasks", default="drawer-open",
                         help=f"comma-separated tasks, from {', '.join(TASKS)} (default: drawer-open)")
     parser.add_argument("--scale", default="smoke", choices=sorted(SCALES),
-                        help="tiny: every stage in minutes (CI); smoke: one task, ~15 min on a CPU (main job); "
+                        help="tiny: every stage in minutes (CI); smoke: one task, ~7 min on 2 CPU cores (main job); "
                              "cpu: the study on 2 CPU cores in hours; paper: the paper's hyper-parameters (GPU)")
     parser.add_argument("--corpus", default="task-experts", choices=["task-experts"],
                         help="what the reward models are pretrained on: separate expert demonstrations of the "

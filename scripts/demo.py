@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The README's main job: the smoke benchmark on drawer-open (about 15 minutes on a CPU).
+"""The README's main job: the smoke benchmark on drawer-open (about 7 minutes on 2 idle CPU cores).
 
 Records correct and failed demonstrations, pretrains Progressor, annotates every frame, plots the
 rewards (Rerun + PNG), trains ACT and Progressor-RWR-ACT and rolls them out. Same as
