@@ -71,6 +71,10 @@ class StageRunner:
         self.results: list[StageResult] = []
         self._chain_dirty = False
 
+    def _say(self, line: str) -> None:
+        if self.echo:
+            print(line, flush=True)
+
     def reset_chain(self) -> None:
         """Start a new chain of stages whose cache validity does not depend on the previous one."""
         self._chain_dirty = False
@@ -91,7 +95,7 @@ class StageRunner:
         if not self._chain_dirty and self.is_done(stage):
             previous = json.loads(self._marker(stage).read_text())
             result = StageResult(stage.name, stage.group, stage.command, previous["seconds"], True, 0, str(log_path))
-            print(f"[cached] {stage.name} ({previous['seconds']:.0f} s when run)", flush=True)
+            self._say(f"[cached] {stage.name} ({previous['seconds']:.0f} s when run)")
             self.results.append(result)
             return result
         self._chain_dirty = True
@@ -99,7 +103,7 @@ class StageRunner:
         for path in stage.clean:
             shutil.rmtree(path, ignore_errors=True)
         log_path.parent.mkdir(parents=True, exist_ok=True)
-        print(f"[run] {stage.name}: {stage.command}", flush=True)
+        self._say(f"[run] {stage.name}: {stage.command}")
         start = time.perf_counter()
         with open(log_path, "w") as fh:
             fh.write(f"$ {stage.command}\n")
@@ -122,7 +126,7 @@ class StageRunner:
         if stage.stdout is not None and not Path(stage.stdout).stat().st_size:
             raise StageFailed(result) from ValueError(f"stage {stage.name} printed nothing to {stage.stdout}")
         self._marker(stage).write_text(json.dumps({"command": stage.command, "seconds": seconds}))
-        print(f"[done] {stage.name} in {seconds:.0f} s", flush=True)
+        self._say(f"[done] {stage.name} in {seconds:.0f} s")
         return result
 
     def summary(self) -> list[dict]:
