@@ -139,9 +139,6 @@ class TaskPaths:
     def corpus(self) -> Path:
         return self.root / "data" / "experts"
 
-    def reward_model(self, annotator: str) -> Path:
-        return self.root / "reward_models" / annotator
-
     def policy(self, method: Method, seed: int) -> Path:
         return self.root / "policies" / f"{slug(method.name)}_seed{seed}"
 
@@ -149,8 +146,46 @@ class TaskPaths:
         return self.root / "eval" / split / f"{slug(method.name)}_seed{seed}"
 
 
-def task_stages(task: str, scale: Scale, paths: TaskPaths) -> list[Stage]:
-    """Every stage of one task, in order (see the module docstring)."""
+def reward_model_stages(prefix: str, corpora: list[Path], models: Path, scale: Scale) -> list[Stage]:
+    """Pretrain Progressor, R3M and VIP on the correct episodes of ``corpora`` into ``models/<name>``."""
+    corpus = [a for c in corpora for a in ("--corpus", f"lerobot:{c}")] + ["--episodes", "success"]
+    out = models / "progressor"
+    stages = [Stage(f"{prefix}/pretrain-progressor",
+                    python_script("pretrain_progressor.py", *corpus, "--output-dir", out, *scale.progressor_args),
+                    [out / "model"], "pretrain", clean=[out])]
+    for method in ("r3m", "vip"):
+        out = models / method
+        stages.append(Stage(f"{prefix}/pretrain-{method}",
+                            python_script("pretrain_baseline.py", "--method", method, *corpus, "--output-dir", out,
+                                          "--device", scale.device, *scale.baseline_args),
+                            [out / "model"], "pretrain", clean=[out]))
+    return stages
+
+
+def other_tasks_stages(scale: Scale, root: Path) -> list[Stage]:
+    """Corpus ``other-tasks``: expert demos of Meta-World tasks other than the four, and one set of
+    reward models pretrained on them that every task's dataset is then annotated with (zero-shot)."""
+    from progressor_lerobot.sim.tasks import CORPUS_TASKS
+
+    stages, folders = [], []
+    for name in CORPUS_TASKS:
+        folder = root / "data" / slug(name)
+        stages.append(Stage(f"other-tasks/corpus-{name}",
+                            python_script("make_sim_demos.py", "--task", name, "--episode-length", scale.episode_length,
+                                          "--image-size", scale.image_size, "--overwrite", "--correct",
+                                          scale.corpus_episodes, "--failed", 0, "--repo",
+                                          f"local/bench_corpus_{slug(name)}", "--root", folder, "--seed", CORPUS_SEED),
+                            [folder / "meta" / "info.json"], "data"))
+        folders.append(folder)
+    return stages + reward_model_stages("other-tasks", folders, root / "reward_models", scale)
+
+
+def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None = None) -> list[Stage]:
+    """Every stage of one task, in order (see the module docstring).
+
+    ``models``: folder of reward models pretrained elsewhere (corpus ``other-tasks``); None records
+    this task's own expert corpus and pretrains on it (corpus ``task-experts``).
+    """
     repo = f"local/bench_{slug(task)}"
     info = paths.dataset / "meta" / "info.json"
     sim = ("--task", task, "--episode-length", scale.episode_length, "--image-size", scale.image_size, "--overwrite")
@@ -158,26 +193,19 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths) -> list[Stage]:
         Stage(f"{task}/data", python_script("make_sim_demos.py", *sim, "--correct", scale.n_correct, "--failed",
                                             scale.n_failed, "--repo", repo, "--root", paths.dataset, "--seed", DATA_SEED),
               [info], "data"),
-        Stage(f"{task}/corpus", python_script("make_sim_demos.py", *sim, "--correct", scale.corpus_episodes,
-                                              "--failed", 0, "--repo", repo + "_experts", "--root", paths.corpus,
-                                              "--seed", CORPUS_SEED),
-              [paths.corpus / "meta" / "info.json"], "data"),
     ]
-    corpus = ("--corpus", f"lerobot:{paths.corpus}", "--episodes", "success")
-    out = paths.reward_model("progressor")
-    stages.append(Stage(f"{task}/pretrain-progressor",
-                        python_script("pretrain_progressor.py", *corpus, "--output-dir", out, *scale.progressor_args),
-                        [out / "model"], "pretrain", clean=[out]))
-    for method in ("r3m", "vip"):
-        out = paths.reward_model(method)
-        stages.append(Stage(f"{task}/pretrain-{method}",
-                            python_script("pretrain_baseline.py", "--method", method, *corpus, "--output-dir", out,
-                                          "--device", scale.device, *scale.baseline_args),
-                            [out / "model"], "pretrain", clean=[out]))
+    if models is None:  # corpus task-experts: this task's own expert corpus and reward models
+        models = paths.root / "reward_models"
+        stages.append(Stage(f"{task}/corpus", python_script("make_sim_demos.py", *sim, "--correct",
+                                                            scale.corpus_episodes, "--failed", 0, "--repo",
+                                                            repo + "_experts", "--root", paths.corpus,
+                                                            "--seed", CORPUS_SEED),
+                            [paths.corpus / "meta" / "info.json"], "data"))
+        stages += reward_model_stages(task, [paths.corpus], models, scale)
     for annotator in ANNOTATORS:
         stages.append(Stage(f"{task}/annotate-{annotator}",
                             python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
-                                          annotator, "--checkpoint", paths.reward_model(annotator) / "model",
+                                          annotator, "--checkpoint", models / annotator / "model",
                                           "--device", scale.device, "--no-progress"),
                             [info], "annotate"))
     stages.append(Stage(f"{task}/reward-quality",
@@ -281,6 +309,13 @@ def versions() -> dict:
             "machine": f"{platform.machine()}, {platform.processor() or ''} {__import__('os').cpu_count()} cores".strip()}
 
 
+def _corpus_sentence(corpus: str, n: int) -> str:
+    if corpus == "other-tasks":
+        return (f"Reward models pretrained once on {n} expert demonstrations of each of four other Meta-World tasks "
+                "(corpus `other-tasks`: door-open, window-open, button-press, faucet-open) and applied zero-shot.")
+    return f"Reward models pretrained on {n} separate expert demonstrations of the task (corpus `task-experts`)."
+
+
 def results_markdown(run: dict) -> str:
     scale = run["scale"]
     lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", ""]
@@ -289,8 +324,7 @@ def results_markdown(run: dict) -> str:
     lines += [
              f"Tasks: {', '.join(t['task'] for t in run['tasks'])}. Dataset per task: {scale['n_correct']} correct + "
              f"{scale['n_failed']} failed demonstrations, {scale['episode_length']} steps, {scale['image_size']} px. "
-             f"Reward models pretrained on {scale['corpus_episodes']} separate expert demonstrations of the task "
-             f"(corpus `task-experts`). Policies: {scale['train_steps']} steps, batch {scale['batch_size']}, "
+             f"{_corpus_sentence(run.get('corpus', 'task-experts'), scale['corpus_episodes'])} Policies: {scale['train_steps']} steps, batch {scale['batch_size']}, "
              f"seeds {list(scale['policy_seeds'])}.", "",
              f"Seeds: demonstrations use recorder seed {DATA_SEED} (dataset) and {CORPUS_SEED} (corpus); rollouts use "
              f"lerobot-eval seeds {VALIDATION_SEED_START}.. (validation, the only ones used for choices) and "
@@ -337,8 +371,13 @@ def results_markdown(run: dict) -> str:
     return "\n".join(lines)
 
 
-def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str) -> dict:
+CORPORA = ("task-experts", "other-tasks")
+
+
+def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str, corpus: str = "task-experts") -> dict:
     """Run (or resume) every stage of every task; write results.md and results.json into ``out_dir``."""
+    if corpus not in CORPORA:
+        raise ValueError(f"unknown corpus {corpus!r}; expected one of {list(CORPORA)}")
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
         raise ValueError(f"unknown tasks {unknown}; expected some of {list(TASKS)}")
@@ -346,13 +385,21 @@ def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str) -> d
     runner = StageRunner(out_dir)
     started = time.time()
     task_results: list[dict] = []
-    run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "tasks": task_results, "argv": sys.argv}
+    run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "corpus": corpus, "tasks": task_results,
+           "argv": sys.argv}
     try:
+        models, shared_ran = None, False
+        if corpus == "other-tasks":
+            shared = out_dir / "corpus_other_tasks"
+            for stage in other_tasks_stages(scale, shared):
+                runner.run(stage)
+            models, shared_ran = shared / "reward_models", runner.chain_dirty
         for task in tasks:
             paths = TaskPaths(out_dir / slug(task))
-            runner.reset_chain()
+            # New reward models invalidate every task's annotations and what follows them.
+            runner.reset_chain(dirty=shared_ran)
             try:
-                for stage in task_stages(task, scale, paths):
+                for stage in task_stages(task, scale, paths, models):
                     runner.run(stage)
             finally:
                 # Also after an interruption: what finished is reported (missing parts show as n/a).

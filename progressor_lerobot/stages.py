@@ -75,9 +75,14 @@ class StageRunner:
         if self.echo:
             print(line, flush=True)
 
-    def reset_chain(self) -> None:
-        """Start a new chain of stages whose cache validity does not depend on the previous one."""
-        self._chain_dirty = False
+    @property
+    def chain_dirty(self) -> bool:
+        """Whether a stage of the current chain really ran (so later ones must run too)."""
+        return self._chain_dirty
+
+    def reset_chain(self, dirty: bool = False) -> None:
+        """Start a new chain of stages; ``dirty``: its inputs changed, so none of it counts as cached."""
+        self._chain_dirty = dirty
 
     def _marker(self, stage: Stage) -> Path:
         path = self.log_dir / f"{stage.name}.done"

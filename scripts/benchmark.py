@@ -20,7 +20,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from progressor_lerobot.benchmark import SCALES, TASKS, run_benchmark
+from progressor_lerobot.benchmark import CORPORA, SCALES, TASKS, run_benchmark
 from progressor_lerobot.paths import PROJECT_ROOT
 from progressor_lerobot.perf import GPU_ARGS, run_perf_table
 
@@ -32,9 +32,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scale", default="smoke", choices=sorted(SCALES),
                         help="tiny: every stage in minutes (CI); smoke: one task, ~7 min on 2 CPU cores (main job); "
                              "cpu: the study on 2 CPU cores in hours; paper: the paper's hyper-parameters (GPU)")
-    parser.add_argument("--corpus", default="task-experts", choices=["task-experts"],
-                        help="what the reward models are pretrained on: separate expert demonstrations of the "
-                             "same task (the paper's sim setting); never the evaluated dataset")
+    parser.add_argument("--corpus", default="task-experts", choices=list(CORPORA),
+                        help="what the reward models are pretrained on, never the evaluated dataset: "
+                             "task-experts = separate expert demonstrations of the same task (the paper's sim "
+                             "setting); other-tasks = expert demonstrations of four other Meta-World tasks, one "
+                             "set of reward models for every task (zero-shot, like pretraining on human video)")
     parser.add_argument("--run-name", default=None, help="name of the run folder (default: the scale)")
     parser.add_argument("--out", type=Path, default=None,
                         help="run folder (default: runs/<run-name>; results/<run-name> for --scale cpu/paper)")
@@ -62,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         scale = dataclasses.replace(scale, train_steps=args.train_steps)
     name = args.run_name or args.scale
     out = args.out or PROJECT_ROOT / ("results" if args.scale in ("cpu", "paper") else "runs") / name
-    run = run_benchmark(tasks, scale, out, name)
+    run = run_benchmark(tasks, scale, out, name, corpus=args.corpus)
     print(f"\nresults: {out / 'results.md'}")
     for t in run["tasks"]:
         print(f"{t['task']}: reward plot {t['plot']}\n{' ' * len(t['task'])}  Rerun recording {t['recording']} "

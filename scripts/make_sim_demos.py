@@ -17,11 +17,12 @@ import logging
 import sys
 from pathlib import Path
 
-from progressor_lerobot.sim.tasks import TASKS
+from progressor_lerobot.sim.tasks import CORPUS_TASKS, TASKS
 
 
 def build_parser() -> argparse.ArgumentParser:
     tasks = ", ".join(f"{name} ({t.env_name}: {t.failure.description})" for name, t in TASKS.items())
+    tasks += "; corpus-only tasks (--failed 0): " + ", ".join(f"{n} ({t.env_name})" for n, t in CORPUS_TASKS.items())
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help=f"which task to record; one of: {tasks}")
     p.add_argument("--correct", type=int, default=20, help="number of correct demonstrations, 0 or more (default: 20)")
@@ -71,8 +72,9 @@ def resolve_target(task: str, repo: str | None, root: str | None) -> tuple[str, 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.task not in TASKS:
-        print(f"error: unknown --task {args.task!r}; expected one of {sorted(TASKS)}", file=sys.stderr)
+    if args.task not in TASKS and args.task not in CORPUS_TASKS:
+        print(f"error: unknown --task {args.task!r}; expected one of {sorted(TASKS)} "
+              f"(or, with --failed 0, a corpus-only task: {sorted(CORPUS_TASKS)})", file=sys.stderr)
         return 2
     from progressor_lerobot.sim.record import RecordConfig, make_sim_demos
 

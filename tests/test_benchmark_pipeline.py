@@ -79,3 +79,21 @@ def test_unknown_task_is_refused(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--tasks", "open-door",
                            "--out", str(tmp_path)], capture_output=True, text=True)
     assert proc.returncode == 2 and "unknown task(s) ['open-door']" in proc.stderr and "drawer-open" in proc.stderr
+
+
+def test_other_tasks_corpus_is_shared_and_never_the_evaluated_task(tmp_path):
+    from progressor_lerobot.benchmark import TaskPaths, other_tasks_stages, task_stages
+    from progressor_lerobot.sim.tasks import CORPUS_TASKS, TASKS
+
+    assert not set(CORPUS_TASKS) & set(TASKS)
+    scale = SCALES["tiny"]
+    shared = other_tasks_stages(scale, tmp_path / "shared")
+    recorded = [s.argv[s.argv.index("--task") + 1] for s in shared if "make_sim_demos.py" in s.argv[1]]
+    assert recorded == list(CORPUS_TASKS)
+    pretrain = [s for s in shared if s.group == "pretrain"]
+    assert len(pretrain) == 3 and all(s.command.count("--corpus") == len(CORPUS_TASKS) for s in pretrain)
+    stages = task_stages("push-block", scale, TaskPaths(tmp_path / "push"), tmp_path / "shared" / "reward_models")
+    names = [s.name for s in stages]
+    assert "push-block/corpus" not in names and not any("pretrain" in n for n in names)
+    annotate = [s for s in stages if s.group == "annotate" and "annotate_rewards.py" in s.argv[1]]
+    assert all(str(tmp_path / "shared" / "reward_models") in s.command for s in annotate)

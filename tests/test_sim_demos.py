@@ -258,3 +258,21 @@ def test_sim_task_env_api():
         with pytest.raises(ValueError, match="shape"):
             env.step(np.zeros(3))
     env.close()  # closing twice is harmless
+
+
+def test_corpus_only_task_records_correct_demos_and_refuses_failed_ones(tmp_path, capsys):
+    """Meta-World tasks other than the four (corpus ``other-tasks``): expert demos only."""
+    root = tmp_path / "door"
+    rc = _cli().main(["--task", "door-open", "--correct", "1", "--failed", "0", "--repo", "local/door",
+                      "--root", str(root), "--episode-length", "110", "--image-size", "32"])
+    assert rc == 0
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("local/door", root=root)
+    assert ds.num_episodes == 1 and ds[ds.num_frames - 1]["next.success"].item() == 1
+    assert ds[0]["task"] == "open the door"
+    capsys.readouterr()
+    rc = _cli().main(["--task", "door-open", "--correct", "1", "--failed", "1", "--repo", "local/door2",
+                      "--root", str(tmp_path / "door2"), "--episode-length", "110", "--image-size", "32"])
+    assert rc == 2 and "corpus-only task" in capsys.readouterr().err
+    assert not (tmp_path / "door2").exists()

@@ -61,7 +61,11 @@ class RecordConfig:
     max_attempts: int = 20
 
     def __post_init__(self) -> None:
-        get_task(self.task)
+        task = get_task(self.task)
+        if task.failure is None and self.n_failed:
+            raise ValueError(f"{self.task} is a corpus-only task with no scripted failure: record it with "
+                             f"--failed 0 (the stand-ins with failures are drawer-open, drawer-close, push-block, "
+                             f"pick-place)")
         if self.n_correct < 0 or self.n_failed < 0 or self.n_correct + self.n_failed == 0:
             raise ValueError(f"need at least one episode, got correct={self.n_correct} failed={self.n_failed}")
         if not 1 <= self.episode_length <= MAX_PATH_LENGTH:

@@ -39,7 +39,7 @@ class SimTask:
     env_name: str
     expert_class: str  # class name in ``metaworld.policies``
     description: str  # LeRobot ``task`` string
-    failure: FailureSpec
+    failure: FailureSpec | None  # None: a corpus-only task, recorded with correct demonstrations only
 
     def make_expert(self) -> mw_policies.Policy:
         return getattr(mw_policies, self.expert_class)()
@@ -102,9 +102,25 @@ TASKS: dict[str, SimTask] = {
 }
 
 
+# Meta-World tasks other than the four, recorded with their experts (correct demonstrations only) as a
+# pretraining corpus that shares no task with the evaluated datasets: the benchmark's
+# ``--corpus other-tasks``, the analogue of pretraining on human video and transferring zero-shot.
+CORPUS_TASKS: dict[str, SimTask] = {
+    t.name: t
+    for t in (
+        SimTask("door-open", "door-open-v3", "SawyerDoorOpenV3Policy", "open the door", None),
+        SimTask("window-open", "window-open-v3", "SawyerWindowOpenV3Policy", "open the window", None),
+        SimTask("button-press", "button-press-topdown-v3", "SawyerButtonPressTopdownV3Policy",
+                "press the button", None),
+        SimTask("faucet-open", "faucet-open-v3", "SawyerFaucetOpenV3Policy", "turn the faucet on", None),
+    )
+}
+
+
 def get_task(name: str) -> SimTask:
-    """The task called ``name``; an unknown name is an error listing the valid ones."""
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise ValueError(f"unknown sim task {name!r}; expected one of {sorted(TASKS)}") from None
+    """The task called ``name`` (a stand-in or a corpus-only task); an unknown name lists the valid ones."""
+    task = TASKS.get(name) or CORPUS_TASKS.get(name)
+    if task is None:
+        raise ValueError(f"unknown sim task {name!r}; expected one of {sorted(TASKS)} "
+                         f"(or, for correct-only corpora, {sorted(CORPUS_TASKS)})")
+    return task
