@@ -53,11 +53,13 @@ class Method:
         return args + list(self.extra)
 
 
+# The order is the order of training: vanilla ACT and Progressor-RWR-ACT first, so that an interrupted
+# run has the headline comparison.
 PAPER_METHODS = (
     Method("ACT", "act"),
+    Method("Progressor-RWR-ACT", "rwr_act", "progressor", ("--policy.omega=0.1",)),
     Method("R3M-RWR-ACT", "rwr_act", "r3m", ("--policy.omega=0.1",)),
     Method("VIP-RWR-ACT", "rwr_act", "vip", ("--policy.omega=0.1",)),
-    Method("Progressor-RWR-ACT", "rwr_act", "progressor", ("--policy.omega=0.1",)),
 )
 # Ours, not the paper's: rewards standardised over the dataset so that omega acts on a known scale
 # (the paper's omega = 0.1 on raw rewards can leave the weights almost uniform; see evaluate_rewards).
@@ -98,14 +100,14 @@ SCALES: dict[str, Scale] = {
     # End-to-end check of every stage in a few minutes (CI's integration test): numbers mean nothing.
     "tiny": Scale("tiny", 1, 1, 110, 32, 1, ("--model", "tiny", "--steps", "4", "--batch-size", "4"),
                   ("--config", "small", "--steps", "2", "--batch-size", "4", "--image-size", "32"),
-                  _TINY_ACT, 2, 4, (0,), 1, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
+                  _TINY_ACT, 2, 4, (0,), 1, 0, methods=PAPER_METHODS[:2]),
     # The README's main job: one task, small but real, about 7 minutes on 2 idle CPU cores. The tiny
     # Progressor (a 4-layer CNN at 32 px) already separates correct from failed drawer-open demos.
     "smoke": Scale("smoke", 4, 4, 120, 64, 4,
                    ("--model", "tiny", "--steps", "300", "--batch-size", "32", "--preload", "32"),
                    ("--config", "small", "--image-size", "32", "--steps", "100", "--batch-size", "16",
                     "--preload", "32"),
-                   _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:1] + PAPER_METHODS[3:]),
+                   _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:2]),
     # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px
     # (~0.3 s a step on an idle 2-core machine). Add seeds with --policy-seeds 0,1 where time allows.
     "cpu": Scale("cpu", 20, 20, 200, 64, 10,

@@ -44,6 +44,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated training seeds of every policy, e.g. 0,1 (default: the scale's)")
     parser.add_argument("--train-steps", type=int, default=None,
                         help="lerobot-train steps of every policy (default: the scale's)")
+    parser.add_argument("--eval-episodes", type=int, default=None,
+                        help="test rollouts per policy, lerobot-eval seeds from 1000 (default: the scale's)")
+    parser.add_argument("--val-episodes", type=int, default=None,
+                        help="validation rollouts per policy, seeds from 0; 0 skips them (default: the scale's)")
     parser.add_argument("--perf", action="store_true",
                         help="instead of the study, run the benchmarks/ scripts and print one table of ratios")
     parser.add_argument("--perf-gpu", action="store_true",
@@ -62,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
         scale = dataclasses.replace(scale, policy_seeds=tuple(int(x) for x in args.policy_seeds.split(",")))
     if args.train_steps:
         scale = dataclasses.replace(scale, train_steps=args.train_steps)
+    if args.eval_episodes is not None:
+        scale = dataclasses.replace(scale, eval_episodes=args.eval_episodes)
+    if args.val_episodes is not None:
+        scale = dataclasses.replace(scale, val_episodes=args.val_episodes)
     name = args.run_name or args.scale
     out = args.out or PROJECT_ROOT / ("results" if args.scale in ("cpu", "paper") else "runs") / name
     run = run_benchmark(tasks, scale, out, name, corpus=args.corpus)
