@@ -58,13 +58,12 @@ from scipy.stats import spearmanr
 from torch import Tensor, nn
 from torch.utils.data import IterableDataset, get_worker_info
 
-from progressor_lerobot.models.loading import FINAL_MODEL_DIR
 from progressor_lerobot.models.r3m import R3M, R3MConfig, ResNetRewardEncoder, resize_crop
 from progressor_lerobot.models.vip import VIP, VIPConfig
 from progressor_lerobot.training.checkpoint import STATE_FILE, check_output_dir, load_checkpoint
 from progressor_lerobot.training.corpora import Video
 from progressor_lerobot.training.losses import LossOutput
-from progressor_lerobot.training.loop import endless, make_loader, train_loop
+from progressor_lerobot.training.loop import endless, make_loader, save_final_model, train_loop
 from progressor_lerobot.training.pretrain import split_held_out
 
 log = logging.getLogger(__name__)
@@ -431,10 +430,7 @@ def train_baseline(videos: Sequence[Video], config: BaselineTrainConfig, output_
         log_every=config.log_every, eval_every=config.eval_every, save_every=config.save_every,
         evaluate=evaluate, desc=f"pretraining {config.method}",
     )
-    final = output_dir / FINAL_MODEL_DIR
-    accelerator.wait_for_everyone()
-    if accelerator.is_main_process:
-        model.save_pretrained(final)
+    final = save_final_model(accelerator, model, output_dir)
     return TrainResult(model=model.eval(), model_dir=final, history=history, start_step=start)
 
 

@@ -119,3 +119,12 @@ def train_loop(
                 log.info("checkpoint %s", path)
     bar.close()
     return history
+
+
+def save_final_model(accelerator: Any, model: nn.Module, output_dir: Path) -> Path:
+    """Write the trained network to ``output_dir/model`` (``save_pretrained``) once every process is done."""
+    final = Path(output_dir) / "model"
+    accelerator.wait_for_everyone()
+    if accelerator.is_main_process:
+        model.save_pretrained(final)
+    return final

@@ -24,7 +24,7 @@ from progressor_lerobot.training.augment import AugmentConfig, FrameAugment, Sha
 from progressor_lerobot.training.checkpoint import check_output_dir, load_checkpoint
 from progressor_lerobot.training.corpora import Video
 from progressor_lerobot.training.losses import LossOutput, pretrain_loss
-from progressor_lerobot.training.loop import endless, make_loader, to_device, train_loop
+from progressor_lerobot.training.loop import endless, make_loader, save_final_model, to_device, train_loop
 from progressor_lerobot.training.sampler import Triplet, TripletDataset, fixed_triplets
 
 log = logging.getLogger(__name__)
@@ -238,8 +238,5 @@ def pretrain(videos: Sequence[Video], config: PretrainConfig, output_dir: str | 
         log_every=config.log_every, eval_every=config.eval_every, save_every=config.save_every,
         evaluate=evaluate, desc="pretraining",
     )
-    final = output_dir / "model"
-    accelerator.wait_for_everyone()
-    if accelerator.is_main_process:
-        model.save_pretrained(final)
+    final = save_final_model(accelerator, model, output_dir)
     return final, history

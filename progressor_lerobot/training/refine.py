@@ -27,7 +27,7 @@ from progressor_lerobot.training.augment import AugmentConfig, FrameAugment, Sha
 from progressor_lerobot.training.checkpoint import check_output_dir, load_checkpoint
 from progressor_lerobot.training.corpora import Video
 from progressor_lerobot.training.losses import LossOutput, pretrain_loss, push_back_loss
-from progressor_lerobot.training.loop import endless, make_loader, to_device, train_loop
+from progressor_lerobot.training.loop import endless, make_loader, save_final_model, to_device, train_loop
 from progressor_lerobot.training.pretrain import HeldOutSet, augment_batch, load_pretrained, split_held_out
 from progressor_lerobot.training.sampler import TripletDataset
 
@@ -160,8 +160,5 @@ def refine(pretrained: str | Path, expert_videos: Sequence[Video], non_expert_vi
         log_every=config.log_every, eval_every=config.eval_every, save_every=config.save_every,
         evaluate=evaluate, desc="push-back refinement",
     )
-    final = output_dir / "model"
-    accelerator.wait_for_everyone()
-    if accelerator.is_main_process:
-        model.save_pretrained(final)
+    final = save_final_model(accelerator, model, output_dir)
     return final, history
