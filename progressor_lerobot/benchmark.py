@@ -65,6 +65,13 @@ PAPER_METHODS = (
 # (the paper's omega = 0.1 on raw rewards can leave the weights almost uniform; see evaluate_rewards).
 NORMALISED_METHOD = Method("Progressor-RWR-ACT (std. reward, omega=1; ours)", "rwr_act", "progressor",
                            ("--policy.omega=1.0", "--policy.standardize_reward=true"))
+# Ours too: the same, on rewards scored against a per-episode goal of a matching scene from the
+# expert corpus (``annotate_rewards.py --goal-pool``, see annotation/goal_pool.py); Meta-World moves
+# the objects between episodes, so the paper's single goal frame shows another scene than most episodes'.
+MATCHED_GOAL_SUFFIX = "_matched"
+MATCHED_GOAL_METHOD = Method("Progressor-RWR-ACT (matched goal, std. reward, omega=1; ours)", "rwr_act",
+                             "progressor" + MATCHED_GOAL_SUFFIX,
+                             ("--policy.omega=1.0", "--policy.standardize_reward=true"))
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,13 @@ class Scale:
     val_episodes: int
     methods: tuple[Method, ...] = PAPER_METHODS
     device: str = "cpu"
+    # Trained after everything else (corpus task-experts only), on the matched-goal annotations, so
+    # adding them to a finished run keeps all its other stages cached.
+    matched_goal_methods: tuple[Method, ...] = ()
+
+    @property
+    def all_methods(self) -> tuple[Method, ...]:
+        return self.methods + self.matched_goal_methods
 
 
 # A reduced ACT for CPUs: ResNet18 from scratch, 2 encoder / 1 decoder layers; chunking as the paper.
@@ -114,12 +128,14 @@ SCALES: dict[str, Scale] = {
                  ("--model", "tiny", "--steps", "2000", "--batch-size", "32", "--preload", "32"),
                  ("--config", "small", "--image-size", "32", "--steps", "1000", "--batch-size", "16",
                   "--preload", "32"),
-                 _SMALL_ACT, 1000, 8, (0,), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,)),
+                 _SMALL_ACT, 1000, 8, (0,), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,),
+                 matched_goal_methods=(MATCHED_GOAL_METHOD,)),
     # The paper's hyper-parameters (GPU): full ACT, batch 64, lr 1e-5, chunk 30; paper-sized reward models.
     "paper": Scale("paper", 20, 20, 200, 96, 20, ("--config", "paper"), ("--config", "default"),
                    ("--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-5",
                     "--policy.optimizer_lr_backbone=1e-5"),
-                   20000, 64, (0, 1), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,), device="cuda"),
+                   20000, 64, (0, 1), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,), device="cuda",
+                   matched_goal_methods=(MATCHED_GOAL_METHOD,)),
 }
 
 DATA_SEED, CORPUS_SEED = 0, 1
@@ -140,6 +156,20 @@ class TaskPaths:
     @property
     def corpus(self) -> Path:
         return self.root / "data" / "experts"
+
+    @property
+    def quality(self) -> Path:
+        """evaluate_rewards.py --json of the paper's annotations (single goal frame)."""
+        return self.root / "reward_quality.json"
+
+    @property
+    def quality_all(self) -> Path:
+        """The same over every reward column, matched-goal ones included (written after them)."""
+        return self.root / "reward_quality_all.json"
+
+    @property
+    def matched_plot(self) -> Path:
+        return self.root / "rewards_matched_goal.png"
 
     def policy(self, method: Method, seed: int) -> Path:
         return self.root / "policies" / f"{slug(method.name)}_seed{seed}"
@@ -196,6 +226,7 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
                                             scale.n_failed, "--repo", repo, "--root", paths.dataset, "--seed", DATA_SEED),
               [info], "data"),
     ]
+    matched_goal = models is None and bool(scale.matched_goal_methods)
     if models is None:  # corpus task-experts: this task's own expert corpus and reward models
         models = paths.root / "reward_models"
         stages.append(Stage(f"{task}/corpus", python_script("make_sim_demos.py", *sim, "--correct",
@@ -212,13 +243,24 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
                             [info], "annotate"))
     stages.append(Stage(f"{task}/reward-quality",
                         python_script("evaluate_rewards.py", "--repo", repo, "--root", paths.dataset, "--json"),
-                        [paths.root / "reward_quality.json"], "annotate", stdout=paths.root / "reward_quality.json"))
+                        [paths.quality], "annotate", stdout=paths.quality))
     stages.append(Stage(f"{task}/plot",
                         python_script("plot_rewards.py", "--repo", repo, "--root", paths.dataset, "--png",
                                       paths.root / "rewards.png", "--save", paths.root / "rewards.rrd",
                                       "--camera", "fixed"),
                         [paths.root / "rewards.png", paths.root / "rewards.rrd"], "annotate"))
-    for method in scale.methods:
+    stages += policy_stages(task, scale, paths, scale.methods)
+    if matched_goal:
+        stages += matched_goal_stages(task, scale, paths, models)
+        stages += policy_stages(task, scale, paths, scale.matched_goal_methods)
+    return stages
+
+
+def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Method, ...]) -> list[Stage]:
+    """lerobot-train then lerobot-eval (validation, test) of every method and seed."""
+    repo = f"local/bench_{slug(task)}"
+    stages = []
+    for method in methods:
         for seed in scale.policy_seeds:
             out = paths.policy(method, seed)
             stages.append(Stage(
@@ -245,6 +287,31 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
     return stages
 
 
+def matched_goal_stages(task: str, scale: Scale, paths: TaskPaths, models: Path) -> list[Stage]:
+    """Every annotator again with ``--goal-pool`` = the expert corpus (columns ``reward.<name>_matched``),
+    the reward quality of all columns, and a summary plot of the matched ones."""
+    repo = f"local/bench_{slug(task)}"
+    info = paths.dataset / "meta" / "info.json"
+    stages = []
+    for annotator in ANNOTATORS:
+        stages.append(Stage(f"{task}/annotate-{annotator}-matched-goal",
+                            python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
+                                          annotator, "--checkpoint", models / annotator / "model",
+                                          "--goal-pool", paths.corpus,
+                                          "--column", f"reward.{annotator}{MATCHED_GOAL_SUFFIX}",
+                                          "--device", scale.device, "--no-progress"),
+                            [info], "annotate"))
+    stages.append(Stage(f"{task}/reward-quality-all",
+                        python_script("evaluate_rewards.py", "--repo", repo, "--root", paths.dataset, "--json"),
+                        [paths.quality_all], "annotate", stdout=paths.quality_all))
+    stages.append(Stage(f"{task}/plot-matched-goal",
+                        python_script("plot_rewards.py", "--repo", repo, "--root", paths.dataset, "--png",
+                                      paths.matched_plot, "--annotators",
+                                      ",".join(a + MATCHED_GOAL_SUFFIX for a in ANNOTATORS)),
+                        [paths.matched_plot], "annotate"))
+    return stages
+
+
 def training_curve(log_file: Path) -> list[tuple[int, float]]:
     """(step, loss) pairs from a lerobot-train log (its ``step:1K ... loss:0.123`` lines)."""
     curve = []
@@ -264,9 +331,9 @@ def _eval_result(path: Path, first_seed: int, n_episodes: int) -> dict | None:
 
 
 def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner) -> dict:
-    quality_file = paths.root / "reward_quality.json"
+    quality_file = paths.quality_all if paths.quality_all.exists() else paths.quality
     methods = {}
-    for method in scale.methods:
+    for method in scale.all_methods:
         runs = []
         for seed in scale.policy_seeds:
             name = f"{task}/train-{slug(method.name)}-seed{seed}"
@@ -283,6 +350,7 @@ def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner)
         "reward_quality": json.loads(quality_file.read_text())["annotators"] if quality_file.exists() else None,
         "methods": methods,
         "plot": str(paths.root / "rewards.png"),
+        "matched_goal_plot": str(paths.matched_plot) if paths.matched_plot.exists() else None,
         "recording": str(paths.root / "rewards.rrd"),
     }
 
@@ -332,18 +400,21 @@ def results_markdown(run: dict) -> str:
              f"lerobot-eval seeds {VALIDATION_SEED_START}.. (validation, the only ones used for choices) and "
              f"{TEST_SEED_START}.. (test, reported); the env plugin offsets them by 2**32 so they never coincide "
              "with a demonstration.", ""]
-    lines += ["## Success rate (test rollouts)", "",
-              "| task | " + " | ".join(m["name"] for m in scale["methods"]) + " |",
-              "|---|" + "---|" * len(scale["methods"])]
-    for t in run["tasks"]:
-        lines.append(f"| {t['task']} | " + " | ".join(_rate(t["methods"][m["name"]], "test") for m in scale["methods"]) + " |")
-    if scale["val_episodes"]:
-        lines += ["", "Validation rollouts (seeds 0..):", "",
-                  "| task | " + " | ".join(m["name"] for m in scale["methods"]) + " |",
-                  "|---|" + "---|" * len(scale["methods"])]
-        for t in run["tasks"]:
-            lines.append(f"| {t['task']} | " + " | ".join(_rate(t["methods"][m["name"]], "val") for m in scale["methods"]) + " |")
+    methods = [m["name"] for m in scale["methods"] + scale.get("matched_goal_methods", [])]
+    for title, split in (("## Success rate (test rollouts)", "test"), ("Validation rollouts (seeds 0..):", "val")):
+        if split == "val" and not scale["val_episodes"]:
+            continue
+        lines += ([title, ""] if split == "test" else ["", title, ""])
+        lines += ["| method | " + " | ".join(t["task"] for t in run["tasks"]) + " |",
+                  "|---|" + "---|" * len(run["tasks"])]
+        lines += [f"| {m} | " + " | ".join(_rate(t["methods"].get(m, []), split) for t in run["tasks"]) + " |"
+                  for m in methods]
     lines += ["", "## Reward quality", ""]
+    if scale.get("matched_goal_methods") and run.get("corpus", "task-experts") == "task-experts":
+        lines += [f"`<annotator>{MATCHED_GOAL_SUFFIX}`: the same model scored against a goal per episode, the final "
+                  "frame of the expert-corpus demonstration whose first frame is nearest to the episode's "
+                  "(`annotate_rewards.py --goal-pool`); the others use the paper's single goal frame (final frame "
+                  "of the dataset's first correct episode).", ""]
     for t in run["tasks"]:
         lines += [f"### {t['task']}", "", "| annotator | AUROC mean | AUROC last quarter | Spearman (correct) | "
                   "contrast at omega=0.1 | omega for contrast 2 | correct | failed |", "|---|---|---|---|---|---|---|---|"]
@@ -353,6 +424,9 @@ def results_markdown(run: dict) -> str:
             lines.append(f"| {q['annotator']} | {q['auroc_mean']:.3f} | {q['auroc_last_quarter']:.3f} | {sp} | "
                          f"{q['contrast_at_paper_omega']:.4f} | {w2} | {q['n_correct']} | {q['n_failed']} |")
         lines += ["", f"![{t['task']} rewards]({Path(t['plot']).relative_to(run['dir'])})", ""]
+        if t.get("matched_goal_plot"):
+            lines += [f"![{t['task']} rewards, matched goal]({Path(t['matched_goal_plot']).relative_to(run['dir'])})",
+                      ""]
     lines += ["## Training loss (first -> last logged value)", "", "| task | method | seed | first | last |",
               "|---|---|---|---|---|"]
     for t in run["tasks"]:

@@ -6,9 +6,13 @@ Examples:
     python scripts/annotate_rewards.py --repo sim_drawer_open --model vip --checkpoint outputs/vip_drawer/model
     python scripts/annotate_rewards.py --repo local/my_data --root data/my_data \\
         --checkpoint progressor_metaworld.pth --column reward.progressor_mw
+    python scripts/annotate_rewards.py --repo local/my_data --root data/my_data \
+        --goal-pool data/expert_demos --column reward.progressor_matched   # objects move between episodes
 
 A frozen reward model scores every frame of the chosen camera against one goal image (by default
-the final frame of the first episode with episode_success == 1). The columns, their stats and a
+the final frame of the first episode with episode_success == 1), or, with --goal-pool, one goal
+per episode: the final frame of the reference episode whose first frame looks most like the
+episode's own (for scenes whose objects move between episodes). The columns, their stats and a
 provenance record are written in one atomic step: on any error (or Ctrl-C) the dataset is left
 exactly as it was.
 """
@@ -53,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame of the goal episode; negative counts from the end (default: -1, its final frame)")
     p.add_argument("--goal-image", default=None,
                    help="an image file used as the goal instead of a dataset frame (overrides --goal-episode/-frame)")
+    p.add_argument("--goal-pool", default=None, metavar="DATASET_FOLDER",
+                   help="a goal per episode instead of one for all: the final frame of the episode of this other "
+                        "LeRobot dataset (its correct episodes when it has episode_success) whose first frame is "
+                        "nearest to the episode's first frame; for setups whose objects move between episodes. "
+                        "Must not be the annotated dataset; excludes --goal-episode/--goal-frame/--goal-image")
     p.add_argument("--alpha", type=float, default=0.4,
                    help="progressor: reward = mu - alpha * entropy (default: 0.4, the paper's)")
     p.add_argument("--baseline-reward", default="difference", choices=BASELINE_REWARDS,
@@ -128,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     cfg = AnnotateConfig(
         repo=args.repo, root=args.root, model=args.model, checkpoint=args.checkpoint, camera=args.camera,
-        goal_episode=args.goal_episode, goal_frame=args.goal_frame, goal_image=args.goal_image, alpha=args.alpha,
+        goal_episode=args.goal_episode, goal_frame=args.goal_frame, goal_image=args.goal_image,
+        goal_pool=args.goal_pool, alpha=args.alpha,
         baseline_reward=args.baseline_reward, batch_size=args.batch_size, device=args.device, column=args.column,
         output_repo=args.output_repo, output_root=args.output_root, overwrite=args.overwrite,
         push_to_hub=args.push_to_hub, progress=not args.no_progress,

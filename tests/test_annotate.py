@@ -491,3 +491,45 @@ def test_missing_default_checkpoint_is_a_clear_error(dataset, monkeypatch, capsy
     err = _fails(capsys, "--repo", REPO, "--root", str(dataset))
     assert "make demo" in err and "pretrain_progressor.py" in err and "nothing was written" in err
     assert tree_hashes(dataset) == before
+
+
+# ---------------------------------------------------------------------------------------------
+# --goal-pool: a goal per episode from another dataset
+# ---------------------------------------------------------------------------------------------
+
+def test_goal_pool_scores_each_episode_against_the_nearest_start(dataset, checkpoints, base_dataset, base_frames,
+                                                                 tmp_path):
+    pool = tmp_path / "pool"
+    shutil.copytree(base_dataset, pool)  # same scenes: each correct episode's nearest start is its own copy
+    assert run_cli("--repo", REPO, "--root", str(dataset), "--checkpoint", str(checkpoints["tiny_a"]),
+                   "--goal-pool", str(pool), "--column", "reward.progressor_matched", "--batch-size", "3") == 0
+    goal = read_provenance(dataset)["reward.progressor_matched"]["goal"]
+    chosen = {int(e): p for e, p in goal["pool_episode"].items()}
+    assert goal["pool"] == str(pool)
+    assert chosen[0] == 0 and chosen[2] == 2          # correct episodes (0, 2): their own scene
+    assert chosen[1] in (0, 2)                        # the failed one: a correct pool episode, never itself
+    reward = read_frame_columns(dataset, ["reward.progressor_matched"])["reward.progressor_matched"]
+    model = Progressor.from_pretrained(str(checkpoints["tiny_a"])).eval()
+    frames = preprocess_frames(base_frames, model.config.image_size)
+    with torch.inference_mode():
+        for e in range(N_CORRECT + N_FAILED):
+            ep = frames[e * LENGTH:(e + 1) * LENGTH]
+            g = frames[chosen[e] * LENGTH + LENGTH - 1]
+            expected = model.reward(ep[:1].expand(LENGTH, -1, -1, -1), ep, g.expand(LENGTH, -1, -1, -1)).numpy()
+            np.testing.assert_allclose(reward[e * LENGTH:(e + 1) * LENGTH], expected, atol=1e-4)
+
+
+def test_goal_pool_bad_input_names_the_problem_and_writes_nothing(dataset, checkpoints, tmp_path, capsys):
+    before = tree_hashes(dataset)
+    base = ["--repo", REPO, "--root", str(dataset), "--checkpoint", str(checkpoints["tiny_a"])]
+    err = _fails(capsys, *base, "--goal-pool", str(dataset))
+    assert "is the dataset being annotated" in err
+    err = _fails(capsys, *base, "--goal-pool", str(tmp_path))
+    assert "not a LeRobot dataset folder" in err
+    err = _fails(capsys, *base, "--goal-pool", str(tmp_path), "--goal-episode", "0")
+    assert "cannot be combined" in err and "--goal-episode" in err
+    failed_only = tmp_path / "failed_only"
+    make_synthetic_dataset(failed_only, REPO, n_correct=0, n_failed=1, length=LENGTH, image_size=32, seed=4)
+    err = _fails(capsys, *base, "--goal-pool", str(failed_only))
+    assert "no episode with episode_success == 1" in err
+    assert tree_hashes(dataset) == before

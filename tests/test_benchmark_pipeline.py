@@ -97,3 +97,50 @@ def test_other_tasks_corpus_is_shared_and_never_the_evaluated_task(tmp_path):
     assert "push-block/corpus" not in names and not any("pretrain" in n for n in names)
     annotate = [s for s in stages if s.group == "annotate" and "annotate_rewards.py" in s.argv[1]]
     assert all(str(tmp_path / "shared" / "reward_models") in s.command for s in annotate)
+
+
+def test_matched_goal_stages_come_last_and_use_the_expert_corpus(tmp_path):
+    """cpu scale: the --goal-pool annotations and their policies follow every paper stage (so adding
+    them to a finished run keeps it cached), pool = the task's expert corpus, never the dataset."""
+    from progressor_lerobot.benchmark import MATCHED_GOAL_METHOD, TaskPaths, task_stages
+
+    scale = SCALES["cpu"]
+    paths = TaskPaths(tmp_path / "drawer")
+    stages = task_stages("drawer-open", scale, paths)
+    names = [s.name for s in stages]
+    first_matched = names.index("drawer-open/annotate-progressor-matched-goal")
+    paper_train = [i for i, s in enumerate(stages) if s.group in ("train", "eval") and "matched" not in s.name]
+    assert max(paper_train) < first_matched
+    matched = [s for s in stages[first_matched:] if "annotate_rewards.py" in " ".join(s.argv)]
+    assert len(matched) == 3
+    for s in matched:
+        pool = s.argv[s.argv.index("--goal-pool") + 1]
+        assert pool == str(paths.corpus) and pool != str(paths.dataset)
+        assert s.argv[s.argv.index("--column") + 1].endswith("_matched")
+    train = [s for s in stages if s.name.startswith("drawer-open/train-") and "matched" in s.name]
+    assert len(train) == len(scale.policy_seeds)
+    assert "--policy.reward_key=reward.progressor_matched" in train[0].argv
+    assert MATCHED_GOAL_METHOD in scale.all_methods
+    # corpus other-tasks has no pool of the task itself: no matched-goal stages
+    other = task_stages("drawer-open", scale, paths, tmp_path / "shared" / "reward_models")
+    assert not any("matched" in s.name for s in other)
+
+
+def test_results_markdown_lists_every_method_per_task(tmp_path):
+    from dataclasses import asdict
+
+    from progressor_lerobot.benchmark import results_markdown
+
+    scale = SCALES["cpu"]
+    rate = {"success_rate": 0.25, "n_episodes": 20}
+    tasks = [{"task": t, "reward_quality": [], "plot": str(tmp_path / t / "rewards.png"),
+              "matched_goal_plot": str(tmp_path / t / "rewards_matched_goal.png"),
+              "methods": {m.name: [{"seed": 0, "test": rate, "val": None, "loss_curve": [(30, 7.0), (600, 0.7)]}]
+                          for m in scale.all_methods}} for t in ("drawer-open", "push-block")]
+    run = {"name": "x", "dir": str(tmp_path), "scale": asdict(scale), "corpus": "task-experts", "tasks": tasks,
+           "complete": True, "stages": [], "versions": {}}
+    md = results_markdown(run)
+    assert "| method | drawer-open | push-block |" in md
+    for m in scale.all_methods:
+        assert f"| {m.name} | 0.25 (n=20) | 0.25 (n=20) |" in md
+    assert "rewards_matched_goal.png" in md and "--goal-pool" in md

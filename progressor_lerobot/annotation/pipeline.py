@@ -2,7 +2,8 @@
 
 1. Resolve ``--repo`` through the ``datasets/`` recipes (camera, goal rule), else as a dataset id.
 2. Choose one goal image for the whole dataset (by default the final frame of the first episode
-   with ``episode_success == 1``, the paper's rule, the same for every annotator).
+   with ``episode_success == 1``, the paper's rule, the same for every annotator), or with
+   ``--goal-pool`` one per episode from a reference dataset whose scene matches (``goal_pool.py``).
 3. Stream the camera's frames episode by episode (decoded ahead in a thread, see ``frames.py``);
    the annotator encodes every frame exactly once and scores the embeddings.
 4. Write the reward columns, their stats and a provenance record in one atomic step
@@ -33,6 +34,7 @@ from progressor_lerobot.annotation.base import (
     get_annotator,
 )
 from progressor_lerobot.annotation.frames import EpisodeSpan, FrameReader, FrameStream, episode_spans
+from progressor_lerobot.annotation.goal_pool import MATCH_SIZE, GoalPool
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +57,7 @@ class AnnotateConfig:
     goal_episode: int | None = None    # None: the recipe's rule (first correct episode)
     goal_frame: int | None = None      # None: the recipe's rule (-1, the final frame)
     goal_image: str | Path | None = None
+    goal_pool: str | Path | None = None  # a reference dataset: per-episode goals of matching scenes
     alpha: float = 0.4
     baseline_reward: str = "difference"
     batch_size: int = 32
@@ -251,7 +254,19 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
 
     spans = episode_spans(root, camera)
     reader = FrameReader(info["fps"])
-    goal_frame, goal = choose_goal(cfg, recipe.goal, spans, success, reader)
+    if cfg.goal_pool is not None:
+        given = [f for f, v in (("--goal-episode", cfg.goal_episode), ("--goal-frame", cfg.goal_frame),
+                                ("--goal-image", cfg.goal_image)) if v is not None]
+        if given:
+            raise AnnotationError(f"--goal-pool chooses a goal per episode; it cannot be combined with {given}")
+        pool = GoalPool.load(cfg.goal_pool, camera, root)
+        pool_of = pool.match(spans, reader)
+        goal = {"rule": "final frame of the pool episode whose first frame is nearest (pixels at "
+                        f"{MATCH_SIZE} px) to the episode's first frame", "pool": str(pool.root),
+                "pool_episode": {str(e): pool.episodes[k] for e, k in pool_of.items()}}
+    else:
+        pool, pool_of = None, {}
+        goal_frame, goal = choose_goal(cfg, recipe.goal, spans, success, reader)
 
     if annotator is None:
         options = AnnotatorOptions(alpha=cfg.alpha, baseline_reward=cfg.baseline_reward)
@@ -259,16 +274,22 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     prior = read_provenance(root)
     for name in annotator.columns:
         check_column(name, features, prior)
-    annotator.prepare(goal_frame)
+    if pool is None:
+        annotator.prepare(goal_frame)
 
     log.info("annotating %d frames in %d episodes of %s (camera %s, goal %s) with %s on %s, videos decoded by %s",
-             total, len(spans), root, camera, goal, annotator.name, device, reader.backend)
+             total, len(spans), root, camera, goal if pool is None else goal["rule"], annotator.name, device,
+             reader.backend)
     t_setup = time.perf_counter()
     values = {c: np.zeros(total, dtype=np.float32) for c in annotator.columns}
     stream = FrameStream(spans, reader, cfg.batch_size, cfg.prefetch, pin_memory=device.type == "cuda")
     bar = tqdm(total=total, unit="frame", desc=f"{annotator.name} {recipe.name}", disable=not cfg.progress)
     with stream, bar:
+        prepared = None
         for span, batches in stream:
+            if pool is not None and pool_of[span.episode_index] != prepared:
+                prepared = pool_of[span.episode_index]
+                annotator.prepare(pool.goals[prepared])
             result = annotator.annotate_episode(_tracked(batches, bar))
             _check_result(result, annotator, span)
             sl = slice(span.dataset_from_index, span.dataset_from_index + span.length)
