@@ -409,15 +409,10 @@ def import_episodes(
     )
 
 
-def find_recipe(repo: str):
-    """The recipe in ``datasets/`` that ``repo`` names (by recipe name or repo id), else None."""
-    from progressor_lerobot.recipes import list_recipes
-
-    return next((r for r in list_recipes().values() if repo in (r.name, r.repo_id)), None)
-
-
 def default_root(repo: str) -> tuple[str, Path, str | None]:
     """(repo_id, root, task) for ``--repo``: a recipe's when it names one (by name or repo id), else LeRobot's default."""
+    from progressor_lerobot.recipes import find_recipe
+
     recipe = find_recipe(repo)
     if recipe is not None:
         return recipe.repo_id, recipe.dataset_root(), recipe.task

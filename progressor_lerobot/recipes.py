@@ -86,20 +86,25 @@ def list_recipes(recipes_dir: Path = RECIPES_DIR) -> dict[str, DatasetRecipe]:
     return {p.stem: load_recipe(p) for p in sorted(recipes_dir.glob("*.yaml"))}
 
 
+def find_recipe(repo: str, recipes_dir: Path = RECIPES_DIR) -> DatasetRecipe | None:
+    """The recipe in ``datasets/`` that ``repo`` names (by recipe name or by repo id), else None."""
+    recipes = list_recipes(recipes_dir)
+    return recipes.get(repo) or next((r for r in recipes.values() if r.repo_id == repo), None)
+
+
 def resolve_dataset(repo: str, root: str | Path | None = None, recipes_dir: Path = RECIPES_DIR) -> DatasetRecipe:
     """Resolve ``--repo``: a recipe name (or a recipe's repo id) first, else a LeRobot dataset id.
 
     ``root`` (the ``--root`` flag) overrides the recipe's root. A bare dataset id that exists
     neither as a recipe nor on disk raises :class:`RecipeError` listing what does exist.
     """
-    recipes = list_recipes(recipes_dir)
-    recipe = recipes.get(repo) or next((r for r in recipes.values() if r.repo_id == repo), None)
+    recipe = find_recipe(repo, recipes_dir)
     if recipe is None:
         recipe = DatasetRecipe(name=repo.split("/")[-1], repo_id=repo)
     if root is not None:
         recipe = dataclasses.replace(recipe, root=Path(root))
     if not (recipe.dataset_root() / "meta" / "info.json").is_file():
-        raise RecipeError(missing_dataset_message(repo, recipe, recipes))
+        raise RecipeError(missing_dataset_message(repo, recipe, list_recipes(recipes_dir)))
     return recipe
 
 

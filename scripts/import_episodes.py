@@ -18,9 +18,9 @@ from progressor_lerobot.importing import (
     DEFAULT_CAMERA_MAP,
     EpisodeImportError,
     default_root,
-    find_recipe,
     import_episodes,
 )
+from progressor_lerobot.recipes import find_recipe
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -50,8 +50,8 @@ def resolve_target(task: str, repo: str | None, root: str | None) -> tuple[str, 
     A recipe of another sim task, or one for user recordings (``source: user``), is refused: its
     folder is where the reward tools look for that other data.
     """
-    from progressor_lerobot.importing import default_root, find_recipe
-    from progressor_lerobot.recipes import list_recipes
+    from progressor_lerobot.importing import default_root
+    from progressor_lerobot.recipes import find_recipe, list_recipes
 
     if repo is None:
         recipe = next((r for r in list_recipes().values() if r.sim_task == task), None)
