@@ -95,10 +95,18 @@ class Scale:
     # Trained after everything else (corpus task-experts only), on the matched-goal annotations, so
     # adding them to a finished run keeps all its other stages cached.
     matched_goal_methods: tuple[Method, ...] = ()
+    # More training seeds for some methods (by name), trained after everything else of the task.
+    extra_seeds: tuple[int, ...] = ()
+    extra_seed_methods: tuple[str, ...] = ()
 
     @property
     def all_methods(self) -> tuple[Method, ...]:
         return self.methods + self.matched_goal_methods
+
+    def seeds(self, method: Method) -> tuple[int, ...]:
+        """Every training seed of ``method``: the scale's, plus the extra ones if it has them."""
+        extra = self.extra_seeds if method.name in self.extra_seed_methods else ()
+        return self.policy_seeds + tuple(s for s in extra if s not in self.policy_seeds)
 
 
 # A reduced ACT for CPUs: ResNet18 from scratch, 2 encoder / 1 decoder layers; chunking as the paper.
@@ -123,13 +131,18 @@ SCALES: dict[str, Scale] = {
                     "--preload", "32"),
                    _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:2]),
     # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px
-    # (~0.3 s a step on an idle 2-core machine). Add seeds with --policy-seeds 0,1 where time allows.
+    # (~0.3 s a step on an idle 2-core machine), 600 steps (the loss curve has flattened by then).
+    # No validation rollouts: nothing is tuned at this scale (omega and the normalisation are fixed in
+    # advance). A second seed for vanilla ACT and the Progressor variants; the R3M / VIP variants
+    # (weight contrast ~1.00 at omega = 0.1, i.e. ACT in all but name) keep one.
     "cpu": Scale("cpu", 20, 20, 200, 64, 10,
                  ("--model", "tiny", "--steps", "2000", "--batch-size", "32", "--preload", "32"),
                  ("--config", "small", "--image-size", "32", "--steps", "1000", "--batch-size", "16",
                   "--preload", "32"),
-                 _SMALL_ACT, 1000, 8, (0,), 20, 10, methods=PAPER_METHODS + (NORMALISED_METHOD,),
-                 matched_goal_methods=(MATCHED_GOAL_METHOD,)),
+                 _SMALL_ACT, 600, 8, (0,), 20, 0, methods=PAPER_METHODS + (NORMALISED_METHOD,),
+                 matched_goal_methods=(MATCHED_GOAL_METHOD,), extra_seeds=(1,),
+                 extra_seed_methods=(PAPER_METHODS[0].name, PAPER_METHODS[1].name, NORMALISED_METHOD.name,
+                                     MATCHED_GOAL_METHOD.name)),
     # The paper's hyper-parameters (GPU): full ACT, batch 64, lr 1e-5, chunk 30; paper-sized reward models.
     "paper": Scale("paper", 20, 20, 200, 96, 20, ("--config", "paper"), ("--config", "default"),
                    ("--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-5",
@@ -249,19 +262,24 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
                                       paths.root / "rewards.png", "--save", paths.root / "rewards.rrd",
                                       "--camera", "fixed"),
                         [paths.root / "rewards.png", paths.root / "rewards.rrd"], "annotate"))
-    stages += policy_stages(task, scale, paths, scale.methods)
+    stages += policy_stages(task, scale, paths, scale.methods, scale.policy_seeds)
     if matched_goal:
         stages += matched_goal_stages(task, scale, paths, models)
-        stages += policy_stages(task, scale, paths, scale.matched_goal_methods)
+        stages += policy_stages(task, scale, paths, scale.matched_goal_methods, scale.policy_seeds)
+    # Last, so that adding seeds to a finished run keeps everything else cached.
+    extra = tuple(m for m in (scale.all_methods if matched_goal else scale.methods) if m.name in scale.extra_seed_methods)
+    seeds = tuple(s for s in scale.extra_seeds if s not in scale.policy_seeds)
+    stages += policy_stages(task, scale, paths, extra, seeds)
     return stages
 
 
-def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Method, ...]) -> list[Stage]:
+def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Method, ...],
+                  seeds: tuple[int, ...]) -> list[Stage]:
     """lerobot-train then lerobot-eval (validation, test) of every method and seed."""
     repo = f"local/bench_{slug(task)}"
     stages = []
     for method in methods:
-        for seed in scale.policy_seeds:
+        for seed in seeds:
             out = paths.policy(method, seed)
             stages.append(Stage(
                 f"{task}/train-{slug(method.name)}-seed{seed}",
@@ -335,7 +353,7 @@ def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner)
     methods = {}
     for method in scale.all_methods:
         runs = []
-        for seed in scale.policy_seeds:
+        for seed in scale.seeds(method):
             name = f"{task}/train-{slug(method.name)}-seed{seed}"
             log = runner.log_dir / f"{name}.log"
             runs.append({

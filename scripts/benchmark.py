@@ -42,6 +42,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="run folder (default: runs/<run-name>; results/<run-name> for --scale cpu/paper)")
     parser.add_argument("--policy-seeds", default=None,
                         help="comma-separated training seeds of every policy, e.g. 0,1 (default: the scale's)")
+    parser.add_argument("--extra-seeds", default=None,
+                        help="comma-separated further training seeds for the scale's chosen methods (cpu: ACT and "
+                             "the Progressor variants), trained after everything else; '' for none "
+                             "(default: the scale's, cpu: 1)")
     parser.add_argument("--train-steps", type=int, default=None,
                         help="lerobot-train steps of every policy (default: the scale's)")
     parser.add_argument("--eval-episodes", type=int, default=None,
@@ -64,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     scale = SCALES[args.scale]
     if args.policy_seeds:
         scale = dataclasses.replace(scale, policy_seeds=tuple(int(x) for x in args.policy_seeds.split(",")))
+    if args.extra_seeds is not None:
+        scale = dataclasses.replace(scale, extra_seeds=tuple(int(x) for x in args.extra_seeds.split(",") if x.strip()))
     if args.train_steps:
         scale = dataclasses.replace(scale, train_steps=args.train_steps)
     if args.eval_episodes is not None:

@@ -109,7 +109,8 @@ def test_matched_goal_stages_come_last_and_use_the_expert_corpus(tmp_path):
     stages = task_stages("drawer-open", scale, paths)
     names = [s.name for s in stages]
     first_matched = names.index("drawer-open/annotate-progressor-matched-goal")
-    paper_train = [i for i, s in enumerate(stages) if s.group in ("train", "eval") and "matched" not in s.name]
+    paper_train = [i for i, s in enumerate(stages) if s.group in ("train", "eval") and "matched" not in s.name
+                   and s.name.endswith("-seed0")]
     assert max(paper_train) < first_matched
     matched = [s for s in stages[first_matched:] if "annotate_rewards.py" in " ".join(s.argv)]
     assert len(matched) == 3
@@ -118,7 +119,7 @@ def test_matched_goal_stages_come_last_and_use_the_expert_corpus(tmp_path):
         assert pool == str(paths.corpus) and pool != str(paths.dataset)
         assert s.argv[s.argv.index("--column") + 1].endswith("_matched")
     train = [s for s in stages if s.name.startswith("drawer-open/train-") and "matched" in s.name]
-    assert len(train) == len(scale.policy_seeds)
+    assert len(train) == len(scale.seeds(MATCHED_GOAL_METHOD))
     assert "--policy.reward_key=reward.progressor_matched" in train[0].argv
     assert MATCHED_GOAL_METHOD in scale.all_methods
     # corpus other-tasks has no pool of the task itself: no matched-goal stages
@@ -144,3 +145,17 @@ def test_results_markdown_lists_every_method_per_task(tmp_path):
     for m in scale.all_methods:
         assert f"| {m.name} | 0.25 (n=20) | 0.25 (n=20) |" in md
     assert "rewards_matched_goal.png" in md and "--goal-pool" in md
+
+
+def test_extra_seeds_come_last_and_only_for_the_chosen_methods(tmp_path):
+    from progressor_lerobot.benchmark import TaskPaths, task_stages
+
+    scale = SCALES["cpu"]
+    stages = task_stages("push-block", scale, TaskPaths(tmp_path / "push"))
+    train = [s.name for s in stages if "/train-" in s.name]
+    seed1 = [n for n in train if n.endswith("-seed1")]
+    assert len(seed1) == len(scale.extra_seed_methods) == 4
+    assert train[-len(seed1):] == seed1                      # after every seed-0 policy
+    assert not any("r3m" in n or "vip" in n for n in seed1)
+    for m in scale.all_methods:
+        assert scale.seeds(m) == ((0, 1) if m.name in scale.extra_seed_methods else (0,))
