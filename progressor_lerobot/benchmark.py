@@ -248,15 +248,8 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
                                                             "--seed", CORPUS_SEED),
                             [paths.corpus / "meta" / "info.json"], "data"))
         stages += reward_model_stages(task, [paths.corpus], models, scale)
-    for annotator in ANNOTATORS:
-        stages.append(Stage(f"{task}/annotate-{annotator}",
-                            python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
-                                          annotator, "--checkpoint", models / annotator / "model",
-                                          "--device", scale.device, "--no-progress"),
-                            [info], "annotate"))
-    stages.append(Stage(f"{task}/reward-quality",
-                        python_script("evaluate_rewards.py", "--repo", repo, "--root", paths.dataset, "--json"),
-                        [paths.quality], "annotate", stdout=paths.quality))
+    stages += annotation_stages(task, scale, paths, models)
+    stages.append(reward_quality_stage(f"{task}/reward-quality", task, paths, paths.quality))
     stages.append(Stage(f"{task}/plot",
                         python_script("plot_rewards.py", "--repo", repo, "--root", paths.dataset, "--png",
                                       paths.root / "rewards.png", "--save", paths.root / "rewards.rrd",
@@ -271,6 +264,27 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
     seeds = tuple(s for s in scale.extra_seeds if s not in scale.policy_seeds)
     stages += policy_stages(task, scale, paths, extra, seeds)
     return stages
+
+
+def annotation_stages(task: str, scale: Scale, paths: TaskPaths, models: Path, column_suffix: str = "",
+                      name_suffix: str = "", extra: tuple = ()) -> list[Stage]:
+    """``annotate_rewards.py`` with each annotator; ``extra`` flags and ``reward.<name><column_suffix>`` columns."""
+    repo = f"local/bench_{slug(task)}"
+    stages = []
+    for annotator in ANNOTATORS:
+        column = ("--column", f"reward.{annotator}{column_suffix}") if column_suffix else ()
+        stages.append(Stage(f"{task}/annotate-{annotator}{name_suffix}",
+                            python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
+                                          annotator, "--checkpoint", models / annotator / "model", *extra, *column,
+                                          "--device", scale.device, "--no-progress"),
+                            [paths.dataset / "meta" / "info.json"], "annotate"))
+    return stages
+
+
+def reward_quality_stage(name: str, task: str, paths: TaskPaths, out: Path) -> Stage:
+    """``evaluate_rewards.py --json`` over every reward column of the dataset, into ``out``."""
+    return Stage(name, python_script("evaluate_rewards.py", "--repo", f"local/bench_{slug(task)}", "--root",
+                                     paths.dataset, "--json"), [out], "annotate", stdout=out)
 
 
 def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Method, ...],
@@ -309,19 +323,9 @@ def matched_goal_stages(task: str, scale: Scale, paths: TaskPaths, models: Path)
     """Every annotator again with ``--goal-pool`` = the expert corpus (columns ``reward.<name>_matched``),
     the reward quality of all columns, and a summary plot of the matched ones."""
     repo = f"local/bench_{slug(task)}"
-    info = paths.dataset / "meta" / "info.json"
-    stages = []
-    for annotator in ANNOTATORS:
-        stages.append(Stage(f"{task}/annotate-{annotator}-matched-goal",
-                            python_script("annotate_rewards.py", "--repo", repo, "--root", paths.dataset, "--model",
-                                          annotator, "--checkpoint", models / annotator / "model",
-                                          "--goal-pool", paths.corpus,
-                                          "--column", f"reward.{annotator}{MATCHED_GOAL_SUFFIX}",
-                                          "--device", scale.device, "--no-progress"),
-                            [info], "annotate"))
-    stages.append(Stage(f"{task}/reward-quality-all",
-                        python_script("evaluate_rewards.py", "--repo", repo, "--root", paths.dataset, "--json"),
-                        [paths.quality_all], "annotate", stdout=paths.quality_all))
+    stages = annotation_stages(task, scale, paths, models, MATCHED_GOAL_SUFFIX, "-matched-goal",
+                               ("--goal-pool", paths.corpus))
+    stages.append(reward_quality_stage(f"{task}/reward-quality-all", task, paths, paths.quality_all))
     stages.append(Stage(f"{task}/plot-matched-goal",
                         python_script("plot_rewards.py", "--repo", repo, "--root", paths.dataset, "--png",
                                       paths.matched_plot, "--annotators",
