@@ -131,7 +131,8 @@ SCALES: dict[str, Scale] = {
                     "--preload", "32"),
                    _SMALL_ACT, 300, 8, (0,), 3, 0, methods=PAPER_METHODS[:2]),
     # All four tasks on 2 CPU cores in a few hours: 32 px reward models, a reduced ACT at 64 px
-    # (~0.3 s a step on an idle 2-core machine), 600 steps (the loss curve has flattened by then).
+    # (~0.3 s a step on an idle 2-core machine), 600 steps: a budget cut, not convergence (drawer-open's
+    # ACT loss is 7.1 at step 30, 0.84 at 450, 0.74 at 600, still falling slowly).
     # No validation rollouts: nothing is tuned at this scale (omega and the normalisation are fixed in
     # advance). A second seed for vanilla ACT and the Progressor variants; the R3M / VIP variants
     # (weight contrast ~1.00 at omega = 0.1, i.e. ACT in all but name) keep one.
