@@ -413,7 +413,10 @@ def results_markdown(run: dict) -> str:
     scale = run["scale"]
     lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", ""]
     if not run.get("complete"):
-        lines += ["**Incomplete run** (interrupted or a stage failed): tables show what had finished.", ""]
+        lines += ["**Incomplete run** (interrupted, a stage failed, or stages not run yet): tables show what had "
+                  "finished.", ""]
+        if run.get("not_run"):
+            lines += ["Not run yet: " + ", ".join(f"`{n}`" for n in run["not_run"]) + ".", ""]
     lines += [
              f"Tasks: {', '.join(t['task'] for t in run['tasks'])}. Dataset per task: {scale['n_correct']} correct + "
              f"{scale['n_failed']} failed demonstrations, {scale['episode_length']} steps, {scale['image_size']} px. "
@@ -473,15 +476,20 @@ def results_markdown(run: dict) -> str:
 CORPORA = ("task-experts", "other-tasks")
 
 
-def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str, corpus: str = "task-experts") -> dict:
-    """Run (or resume) every stage of every task; write results.md and results.json into ``out_dir``."""
+def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str, corpus: str = "task-experts",
+                  report_only: bool = False) -> dict:
+    """Run (or resume) every stage of every task; write results.md and results.json into ``out_dir``.
+
+    ``report_only``: run nothing, write the reports from the stages already finished (the others are
+    listed as not run and the run is marked incomplete).
+    """
     if corpus not in CORPORA:
         raise ValueError(f"unknown corpus {corpus!r}; expected one of {list(CORPORA)}")
     unknown = [t for t in tasks if t not in TASKS]
     if unknown:
         raise ValueError(f"unknown tasks {unknown}; expected some of {list(TASKS)}")
     out_dir = Path(out_dir).absolute()
-    runner = StageRunner(out_dir)
+    runner = StageRunner(out_dir, report_only=report_only)
     started = time.time()
     task_results: list[dict] = []
     run = {"name": name, "dir": str(out_dir), "scale": asdict(scale), "corpus": corpus, "tasks": task_results,
@@ -503,7 +511,8 @@ def run_benchmark(tasks: list[str], scale: Scale, out_dir: Path, name: str, corp
             finally:
                 # Also after an interruption: what finished is reported (missing parts show as n/a).
                 task_results.append(collect_task(task, scale, paths, runner))
-        run["complete"] = True
+        run["complete"] = not runner.skipped
+        run["not_run"] = runner.skipped
     except BaseException:
         run["complete"] = False
         raise

@@ -48,6 +48,10 @@ class StageResult:
     log: str
 
 
+#: ``StageResult.returncode`` of a stage that a report-only runner did not run.
+NOT_RUN = -2
+
+
 class StageFailed(RuntimeError):
     def __init__(self, result: StageResult) -> None:
         tail = ""
@@ -62,8 +66,12 @@ class StageFailed(RuntimeError):
 class StageRunner:
     """Runs stages in order under ``run_dir``, skipping those already done with the same command."""
 
-    def __init__(self, run_dir: Path, env: dict[str, str] | None = None, echo: bool = True) -> None:
+    def __init__(self, run_dir: Path, env: dict[str, str] | None = None, echo: bool = True,
+                 report_only: bool = False) -> None:
         self.run_dir = Path(run_dir)
+        # Run nothing: report the finished stages, list the others as not run (``skipped``).
+        self.report_only = report_only
+        self.skipped: list[str] = []
         self.log_dir = self.run_dir / "logs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.env = {**os.environ, "MUJOCO_GL": "egl", "HF_HUB_OFFLINE": "1", **(env or {})}
@@ -103,6 +111,10 @@ class StageRunner:
             self._say(f"[cached] {stage.name} ({previous['seconds']:.0f} s when run)")
             self.results.append(result)
             return result
+        if self.report_only:
+            self._say(f"[not run] {stage.name}")
+            self.skipped.append(stage.name)
+            return StageResult(stage.name, stage.group, stage.command, 0.0, False, NOT_RUN, str(log_path))
         self._chain_dirty = True
         self._marker(stage).unlink(missing_ok=True)
         for path in stage.clean:

@@ -52,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="test rollouts per policy, lerobot-eval seeds from 1000 (default: the scale's)")
     parser.add_argument("--val-episodes", type=int, default=None,
                         help="validation rollouts per policy, seeds from 0; 0 skips them (default: the scale's)")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run no stage: write results.md / results.json from the stages already finished "
+                             "(the others are listed as not run), e.g. while other processes still work on the run")
     parser.add_argument("--perf", action="store_true",
                         help="instead of the study, run the benchmarks/ scripts and print one table of ratios")
     parser.add_argument("--perf-gpu", action="store_true",
@@ -78,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         scale = dataclasses.replace(scale, val_episodes=args.val_episodes)
     name = args.run_name or args.scale
     out = args.out or PROJECT_ROOT / ("results" if args.scale in ("cpu", "paper") else "runs") / name
-    run = run_benchmark(tasks, scale, out, name, corpus=args.corpus)
+    run = run_benchmark(tasks, scale, out, name, corpus=args.corpus, report_only=args.report_only)
     print(f"\nresults: {out / 'results.md'}")
     for t in run["tasks"]:
         print(f"{t['task']}: reward plot {t['plot']}\n{' ' * len(t['task'])}  Rerun recording {t['recording']} "

@@ -10,7 +10,7 @@ import pytest
 
 from progressor_lerobot.benchmark import SCALES, training_curve
 from progressor_lerobot.perf import parse_ratio
-from progressor_lerobot.stages import Stage, StageFailed, StageRunner
+from progressor_lerobot.stages import NOT_RUN, Stage, StageFailed, StageRunner
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -37,6 +37,13 @@ def test_stage_cache_and_chain(tmp_path):
     changed = Stage("t/a", [*first.argv, "#v2"], [out])
     runner = StageRunner(tmp_path / "run", echo=False)
     assert not runner.run(changed).cached and not runner.run(second).cached
+    # report-only: finished stages are reported, a new one is listed as not run and does not run
+    marker = tmp_path / "ran.txt"
+    third = Stage("t/d", [sys.executable, "-c", f"open({str(marker)!r}, 'w').write('x')"], [marker])
+    reporter = StageRunner(tmp_path / "run", echo=False, report_only=True)
+    assert reporter.run(changed).cached and reporter.run(second).cached
+    assert reporter.run(third).returncode == NOT_RUN and not marker.exists() and reporter.skipped == ["t/d"]
+    assert [r.name for r in reporter.results] == ["t/a", "t/b"]
     failing = Stage("t/c", [sys.executable, "-c", "import sys; print('broken input'); sys.exit(3)"], [])
     with pytest.raises(StageFailed, match="exit 3") as err:
         runner.run(failing)
