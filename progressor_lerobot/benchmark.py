@@ -95,7 +95,7 @@ class Scale:
     # Trained after everything else (corpus task-experts only), on the matched-goal annotations, so
     # adding them to a finished run keeps all its other stages cached.
     matched_goal_methods: tuple[Method, ...] = ()
-    # More training seeds for some methods (by name), trained after everything else of the task.
+    # More training seeds for some methods (by name, trained in this order), after everything else of the task.
     extra_seeds: tuple[int, ...] = ()
     extra_seed_methods: tuple[str, ...] = ()
 
@@ -142,8 +142,8 @@ SCALES: dict[str, Scale] = {
                   "--preload", "32"),
                  _SMALL_ACT, 600, 8, (0,), 20, 0, methods=PAPER_METHODS + (NORMALISED_METHOD,),
                  matched_goal_methods=(MATCHED_GOAL_METHOD,), extra_seeds=(1,),
-                 extra_seed_methods=(PAPER_METHODS[0].name, PAPER_METHODS[1].name, NORMALISED_METHOD.name,
-                                     MATCHED_GOAL_METHOD.name)),
+                 extra_seed_methods=(PAPER_METHODS[0].name, NORMALISED_METHOD.name, MATCHED_GOAL_METHOD.name,
+                                     PAPER_METHODS[1].name)),
     # The paper's hyper-parameters (GPU): full ACT, batch 64, lr 1e-5, chunk 30; paper-sized reward models.
     "paper": Scale("paper", 20, 20, 200, 96, 20, ("--config", "paper"), ("--config", "default"),
                    ("--policy.chunk_size=30", "--policy.n_action_steps=30", "--policy.optimizer_lr=1e-5",
@@ -261,7 +261,8 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
         stages += matched_goal_stages(task, scale, paths, models)
         stages += policy_stages(task, scale, paths, scale.matched_goal_methods, scale.policy_seeds)
     # Last, so that adding seeds to a finished run keeps everything else cached.
-    extra = tuple(m for m in (scale.all_methods if matched_goal else scale.methods) if m.name in scale.extra_seed_methods)
+    available = {m.name: m for m in (scale.all_methods if matched_goal else scale.methods)}
+    extra = tuple(available[n] for n in scale.extra_seed_methods if n in available)  # in the order given
     seeds = tuple(s for s in scale.extra_seeds if s not in scale.policy_seeds)
     stages += policy_stages(task, scale, paths, extra, seeds)
     return stages
