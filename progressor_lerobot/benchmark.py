@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import platform
 import re
+import shutil
 import subprocess
 import sys
 import time
@@ -180,6 +181,11 @@ class TaskPaths:
     def quality_all(self) -> Path:
         """The same over every reward column, matched-goal ones included (written after them)."""
         return self.root / "reward_quality_all.json"
+
+    @property
+    def rollouts(self) -> Path:
+        """Kept rollout videos (one success, one failure per policy), committed with the report."""
+        return self.root / "rollouts"
 
     @property
     def matched_plot(self) -> Path:
@@ -354,6 +360,25 @@ def _eval_result(path: Path, first_seed: int, n_episodes: int) -> dict | None:
     return parse_eval_info(json.loads(info.read_text()), seed=first_seed, n_episodes=n_episodes)
 
 
+def keep_rollout_videos(result: dict | None, eval_dir: Path, dest: Path, prefix: str) -> dict[str, str]:
+    """Copy one successful and one failed test rollout video (the first of each that lerobot-eval
+    recorded) to ``dest/<prefix>_<outcome>_ep<i>.mp4``, small enough to keep with the report."""
+    kept: dict[str, str] = {}
+    if not result:
+        return kept
+    for i, path in enumerate(result["video_paths"]):
+        outcome = "success" if result["per_episode"][i]["success"] else "failure"
+        # Found under this eval folder, whatever absolute path the run had when it was recorded.
+        video = eval_dir / "videos" / Path(path).parent.name / Path(path).name
+        if outcome in kept or not video.is_file():
+            continue
+        target = dest / f"{prefix}_{outcome}_ep{i}.mp4"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(video, target)
+        kept[outcome] = str(target)
+    return kept
+
+
 def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner) -> dict:
     quality_file = paths.quality_all if paths.quality_all.exists() else paths.quality
     methods = {}
@@ -362,9 +387,12 @@ def collect_task(task: str, scale: Scale, paths: TaskPaths, runner: StageRunner)
         for seed in scale.seeds(method):
             name = f"{task}/train-{slug(method.name)}-seed{seed}"
             log = runner.log_dir / f"{name}.log"
+            test = _eval_result(paths.evaluation(method, seed, "test"), TEST_SEED_START, scale.eval_episodes)
             runs.append({
                 "seed": seed,
-                "test": _eval_result(paths.evaluation(method, seed, "test"), TEST_SEED_START, scale.eval_episodes),
+                "test": test,
+                "rollout_videos": keep_rollout_videos(test, paths.evaluation(method, seed, "test"),
+                                                      paths.rollouts, f"{slug(method.name)}_seed{seed}"),
                 "val": _eval_result(paths.evaluation(method, seed, "val"), VALIDATION_SEED_START, scale.val_episodes),
                 "loss_curve": training_curve(log) if log.exists() else [],
             })
@@ -454,6 +482,8 @@ def results_markdown(run: dict) -> str:
         if t.get("matched_goal_plot"):
             lines += [f"![{t['task']} rewards, matched goal]({Path(t['matched_goal_plot']).relative_to(run['dir'])})",
                       ""]
+    lines += ["Rollout videos: one successful and one failed test rollout per policy (where lerobot-eval recorded "
+              "one), in `<task>/rollouts/`.", ""]
     lines += ["## Training loss (first -> last logged value)", "", "| task | method | seed | first | last |",
               "|---|---|---|---|---|"]
     for t in run["tasks"]:

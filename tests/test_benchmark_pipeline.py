@@ -166,3 +166,21 @@ def test_extra_seeds_come_last_and_only_for_the_chosen_methods(tmp_path):
     assert not any("r3m" in n or "vip" in n for n in seed1)
     for m in scale.all_methods:
         assert scale.seeds(m) == ((0, 1) if m.name in scale.extra_seed_methods else (0,))
+
+
+def test_one_success_and_one_failure_video_are_kept_per_policy(tmp_path):
+    from progressor_lerobot.benchmark import keep_rollout_videos
+
+    ev = tmp_path / "eval"
+    (ev / "videos" / "progressor_sim_0").mkdir(parents=True)
+    recorded = []
+    for i in range(4):
+        video = ev / "videos" / "progressor_sim_0" / f"eval_episode_{i}.mp4"
+        video.write_bytes(b"video %d" % i)
+        recorded.append(f"/elsewhere/old_run/eval/videos/progressor_sim_0/eval_episode_{i}.mp4")  # a moved run
+    result = {"video_paths": recorded, "per_episode": [{"success": ok} for ok in (False, False, True, True, False)]}
+    kept = keep_rollout_videos(result, ev, tmp_path / "rollouts", "act_seed0")
+    assert kept == {"failure": str(tmp_path / "rollouts" / "act_seed0_failure_ep0.mp4"),
+                    "success": str(tmp_path / "rollouts" / "act_seed0_success_ep2.mp4")}
+    assert Path(kept["success"]).read_bytes() == b"video 2"
+    assert keep_rollout_videos(None, ev, tmp_path / "r2", "x") == {} and not (tmp_path / "r2").exists()
