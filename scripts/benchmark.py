@@ -20,7 +20,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from progressor_lerobot.benchmark import CORPORA, SCALES, TASKS, run_benchmark
+from progressor_lerobot.benchmark import CORPORA, SCALES, TASKS, run_benchmark, slug
 from progressor_lerobot.paths import PROJECT_ROOT
 from progressor_lerobot.perf import GPU_ARGS, run_perf_table
 
@@ -46,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="comma-separated further training seeds for the scale's chosen methods (cpu: ACT and "
                              "the Progressor variants), trained after everything else; '' for none "
                              "(default: the scale's, cpu: 1)")
+    parser.add_argument("--extra-seed-methods", default=None,
+                        help="comma-separated methods that get the extra seeds, as their folder names (act, "
+                             "progressor_rwr_act, ...; see policies/ of a run), trained in this order (default: the "
+                             "scale's); lets several processes share one run's second seeds, each with other methods")
     parser.add_argument("--train-steps", type=int, default=None,
                         help="lerobot-train steps of every policy (default: the scale's)")
     parser.add_argument("--eval-episodes", type=int, default=None,
@@ -73,6 +77,13 @@ def main(argv: list[str] | None = None) -> int:
         scale = dataclasses.replace(scale, policy_seeds=tuple(int(x) for x in args.policy_seeds.split(",")))
     if args.extra_seeds is not None:
         scale = dataclasses.replace(scale, extra_seeds=tuple(int(x) for x in args.extra_seeds.split(",") if x.strip()))
+    if args.extra_seed_methods is not None:
+        by_slug = {slug(m.name): m.name for m in scale.all_methods}
+        wanted = [x.strip() for x in args.extra_seed_methods.split(",") if x.strip()]
+        unknown = [x for x in wanted if x not in by_slug]
+        if unknown:
+            parser.error(f"unknown method(s) {unknown} for --extra-seed-methods; choose from {', '.join(by_slug)}")
+        scale = dataclasses.replace(scale, extra_seed_methods=tuple(by_slug[x] for x in wanted))
     if args.train_steps:
         scale = dataclasses.replace(scale, train_steps=args.train_steps)
     if args.eval_episodes is not None:

@@ -184,3 +184,10 @@ def test_one_success_and_one_failure_video_are_kept_per_policy(tmp_path):
                     "success": str(tmp_path / "rollouts" / "act_seed0_success_ep2.mp4")}
     assert Path(kept["success"]).read_bytes() == b"video 2"
     assert keep_rollout_videos(None, ev, tmp_path / "r2", "x") == {} and not (tmp_path / "r2").exists()
+
+
+def test_unknown_extra_seed_method_is_refused(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "benchmark.py"), "--scale", "cpu",
+                           "--extra-seed-methods", "act,diffusion", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert proc.returncode == 2 and "['diffusion']" in proc.stderr and "progressor_rwr_act" in proc.stderr
+    assert not any(tmp_path.iterdir())
