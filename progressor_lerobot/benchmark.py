@@ -438,6 +438,12 @@ def _corpus_sentence(corpus: str, n: int) -> str:
     return f"Reward models pretrained on {n} separate expert demonstrations of the task (corpus `task-experts`)."
 
 
+def _extra_seeds_sentence(scale: dict) -> str:
+    if not scale.get("extra_seeds") or not scale.get("extra_seed_methods"):
+        return ""
+    return f", plus seeds {list(scale['extra_seeds'])} for {', '.join(scale['extra_seed_methods'])}"
+
+
 def results_markdown(run: dict) -> str:
     scale = run["scale"]
     lines = [f"# Benchmark run `{run['name']}` (scale `{scale['name']}`)", ""]
@@ -450,7 +456,7 @@ def results_markdown(run: dict) -> str:
              f"Tasks: {', '.join(t['task'] for t in run['tasks'])}. Dataset per task: {scale['n_correct']} correct + "
              f"{scale['n_failed']} failed demonstrations, {scale['episode_length']} steps, {scale['image_size']} px. "
              f"{_corpus_sentence(run.get('corpus', 'task-experts'), scale['corpus_episodes'])} Policies: {scale['train_steps']} steps, batch {scale['batch_size']}, "
-             f"seeds {list(scale['policy_seeds'])}.", "",
+             f"seeds {list(scale['policy_seeds'])}{_extra_seeds_sentence(scale)}.", "",
              f"Seeds: demonstrations use recorder seed {DATA_SEED} (dataset) and {CORPUS_SEED} (corpus); rollouts use "
              f"lerobot-eval seeds {VALIDATION_SEED_START}.. (validation, the only ones used for choices) and "
              f"{TEST_SEED_START}.. (test, reported); the env plugin offsets them by 2**32 so they never coincide "
