@@ -160,6 +160,11 @@ def slug(name: str) -> str:
     return re.sub(r"[^a-z0-9]+", "_", name.lower()).strip("_")
 
 
+def bench_repo(task: str) -> str:
+    """The benchmark dataset's repo id of ``task``."""
+    return f"local/bench_{slug(task)}"
+
+
 @dataclass
 class TaskPaths:
     root: Path
@@ -238,7 +243,7 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
     ``models``: folder of reward models pretrained elsewhere (corpus ``other-tasks``); None records
     this task's own expert corpus and pretrains on it (corpus ``task-experts``).
     """
-    repo = f"local/bench_{slug(task)}"
+    repo = bench_repo(task)
     info = paths.dataset / "meta" / "info.json"
     sim = ("--task", task, "--episode-length", scale.episode_length, "--image-size", scale.image_size, "--overwrite")
     stages = [
@@ -277,7 +282,7 @@ def task_stages(task: str, scale: Scale, paths: TaskPaths, models: Path | None =
 def annotation_stages(task: str, scale: Scale, paths: TaskPaths, models: Path, column_suffix: str = "",
                       name_suffix: str = "", extra: tuple = ()) -> list[Stage]:
     """``annotate_rewards.py`` with each annotator; ``extra`` flags and ``reward.<name><column_suffix>`` columns."""
-    repo = f"local/bench_{slug(task)}"
+    repo = bench_repo(task)
     stages = []
     for annotator in ANNOTATORS:
         column = ("--column", f"reward.{annotator}{column_suffix}") if column_suffix else ()
@@ -291,14 +296,14 @@ def annotation_stages(task: str, scale: Scale, paths: TaskPaths, models: Path, c
 
 def reward_quality_stage(name: str, task: str, paths: TaskPaths, out: Path) -> Stage:
     """``evaluate_rewards.py --json`` over every reward column of the dataset, into ``out``."""
-    return Stage(name, python_script("evaluate_rewards.py", "--repo", f"local/bench_{slug(task)}", "--root",
+    return Stage(name, python_script("evaluate_rewards.py", "--repo", bench_repo(task), "--root",
                                      paths.dataset, "--json"), [out], "annotate", stdout=out)
 
 
 def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Method, ...],
                   seeds: tuple[int, ...]) -> list[Stage]:
     """lerobot-train then lerobot-eval (validation, test) of every method and seed."""
-    repo = f"local/bench_{slug(task)}"
+    repo = bench_repo(task)
     stages = []
     for method in methods:
         for seed in seeds:
@@ -330,7 +335,7 @@ def policy_stages(task: str, scale: Scale, paths: TaskPaths, methods: tuple[Meth
 def matched_goal_stages(task: str, scale: Scale, paths: TaskPaths, models: Path) -> list[Stage]:
     """Every annotator again with ``--goal-pool`` = the expert corpus (columns ``reward.<name>_matched``),
     the reward quality of all columns, and a summary plot of the matched ones."""
-    repo = f"local/bench_{slug(task)}"
+    repo = bench_repo(task)
     stages = annotation_stages(task, scale, paths, models, MATCHED_GOAL_SUFFIX, "-matched-goal",
                                ("--goal-pool", paths.corpus))
     stages.append(reward_quality_stage(f"{task}/reward-quality-all", task, paths, paths.quality_all))

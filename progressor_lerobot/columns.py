@@ -48,6 +48,14 @@ def frame_table(root: str | Path) -> pd.DataFrame:
     return pd.concat(parts).sort_values("index").reset_index(drop=True)
 
 
+def episode_success(table: pd.DataFrame) -> dict[int, bool] | None:
+    """``{episode: label}`` from a :func:`frame_table`, or None when the dataset has no ``episode_success``."""
+    if "episode_success" not in table:
+        return None
+    first = table.groupby("episode_index")["episode_success"].first()
+    return {int(e): bool(np.asarray(v).reshape(-1)[0] == 1) for e, v in first.items()}
+
+
 def read_frame_columns(root: str | Path, names: Sequence[str]) -> dict[str, np.ndarray]:
     """Per-frame values of ``names``, ordered by the global frame ``index``: (N,) or (N, k)."""
     root = Path(root)

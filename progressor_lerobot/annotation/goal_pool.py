@@ -20,13 +20,13 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from progressor_lerobot.annotation.base import AnnotationError
 from progressor_lerobot.annotation.frames import EpisodeSpan, FrameReader, episode_spans
+from progressor_lerobot.columns import episode_success, frame_table
 
 #: Side of the thumbnails compared to match scenes: coarse enough to ignore video-coding noise.
 MATCH_SIZE = 32
@@ -51,8 +51,6 @@ class GoalPool:
     @classmethod
     def load(cls, pool_root: str | Path, camera: str, dataset_root: Path) -> GoalPool:
         """The pool's correct episodes (all of them when it has no ``episode_success`` column)."""
-        import pyarrow.parquet as pq
-
         root = Path(pool_root)
         if not (root / "meta" / "info.json").is_file():
             raise AnnotationError(f"--goal-pool {pool_root} is not a LeRobot dataset folder (no meta/info.json)")
@@ -66,12 +64,9 @@ class GoalPool:
             raise AnnotationError(f"--goal-pool {pool_root} has no camera {camera!r} (the annotated camera); "
                                   f"its cameras: {cams}")
         spans = episode_spans(root, camera)
-        files = sorted((root / "data").glob("*/*.parquet"))
-        columns = pq.read_schema(files[0]).names if files else []
-        if "episode_success" in columns:
-            table = _read_tables(files)
-            first = table.groupby("episode_index")["episode_success"].first()
-            correct = {int(e) for e, v in first.items() if np.asarray(v).reshape(-1)[0] == 1}
+        labels = episode_success(frame_table(root))
+        if labels is not None:
+            correct = {e for e, ok in labels.items() if ok}
             spans = [s for s in spans if s.episode_index in correct]
             if not spans:
                 raise AnnotationError(f"--goal-pool {pool_root} has no episode with episode_success == 1 to take "
@@ -90,9 +85,3 @@ class GoalPool:
         """``{dataset episode: position in the pool}`` from each episode's first frame."""
         return {s.episode_index: self.nearest(reader.read_frame(s, 0)) for s in spans}
 
-
-def _read_tables(files: list[Path]):
-    import pandas as pd
-    import pyarrow.parquet as pq
-
-    return pd.concat(pq.read_table(f, columns=["episode_index", "episode_success"]).to_pandas() for f in files)

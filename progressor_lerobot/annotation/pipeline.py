@@ -227,7 +227,7 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     Raises :class:`AnnotationError` (or ``RecipeError``) on bad input; then nothing is written.
     """
     from progressor_lerobot import __version__
-    from progressor_lerobot.columns import frame_table, read_provenance, write_frame_columns
+    from progressor_lerobot.columns import episode_success, frame_table, read_provenance, write_frame_columns
     from progressor_lerobot.recipes import resolve_dataset
 
     t0 = time.perf_counter()
@@ -247,10 +247,7 @@ def annotate_dataset(cfg: AnnotateConfig, *, annotator: Annotator | None = None,
     total = int(info["total_frames"])
     if len(table) != total or not np.array_equal(table["index"].to_numpy(), np.arange(total)):
         raise AnnotationError(f"{root}: frame index is not 0..{total - 1}; cannot place per-frame columns")
-    success = None
-    if "episode_success" in table:
-        first = table.groupby("episode_index")["episode_success"].first()
-        success = {int(e): bool(np.asarray(v).reshape(-1)[0] == 1) for e, v in first.items()}
+    success = episode_success(table)
 
     spans = episode_spans(root, camera)
     reader = FrameReader(info["fps"])
